@@ -1,0 +1,100 @@
+"""Material points as a structure of arrays.
+
+A :class:`ParticleSet` holds, for the particles owned by this MPI rank, every
+per-point quantity of the analysis as one numpy array each; nothing is stored
+per particle as a Python object. Generation rules live in
+:mod:`fenicsx_mpm.generation`.
+"""
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+__all__ = ["ParticleSet"]
+
+
+@dataclass
+class ParticleSet:
+    """The material points owned by this rank.
+
+    Attributes:
+        x: Current positions, ``shape=(n, 3)``.
+        volume0: Initial volumes, ``shape=(n,)``.
+        volume: Current volumes ``det(F) * volume0``, ``shape=(n,)``.
+        mass: Masses, ``shape=(n,)``.
+        F: Deformation gradients, ``shape=(n, 3, 3)``.
+        be: Elastic left Cauchy–Green tensors bᵉ, ``shape=(n, 3, 3)``.
+        tau: Kirchhoff stresses, ``shape=(n, 3, 3)``.
+        eps_p: Accumulated plastic multiplier (equivalent plastic strain measure), ``shape=(n,)``.
+        cell: Local index of the parent cell holding each particle, ``shape=(n,)``.
+        child: Index 0..7 of the linear child of the parent, ``shape=(n,)``.
+        xi: Reference coordinates in the parent cell, ``shape=(n, 3)``.
+        material: Material id, ``shape=(n,)``.
+        gid: Global particle id, stable through the analysis, ``shape=(n,)``.
+
+    Note:
+        ``cell == -1`` means "no cell": the particle is outside the mesh.
+    """
+
+    x: np.ndarray
+    volume0: np.ndarray
+    mass: np.ndarray
+    cell: np.ndarray
+    xi: np.ndarray
+    child: np.ndarray
+    gid: np.ndarray
+    material: np.ndarray = field(default=None)  # type: ignore[assignment]
+    volume: np.ndarray = field(default=None)  # type: ignore[assignment]
+    F: np.ndarray = field(default=None)  # type: ignore[assignment]
+    be: np.ndarray = field(default=None)  # type: ignore[assignment]
+    tau: np.ndarray = field(default=None)  # type: ignore[assignment]
+    eps_p: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        n = self.x.shape[0]
+        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+        defaults = {
+            "material": lambda: np.zeros(n, dtype=np.int32),
+            "volume": lambda: self.volume0.copy(),
+            "F": lambda: eye.copy(),
+            "be": lambda: eye.copy(),
+            "tau": lambda: np.zeros((n, 3, 3)),
+            "eps_p": lambda: np.zeros(n),
+        }
+        for name, make in defaults.items():
+            if getattr(self, name) is None:
+                setattr(self, name, make())
+        for f in fields(self):
+            a = getattr(self, f.name)
+            if a.shape[0] != n:
+                raise ValueError(f"ParticleSet.{f.name} has {a.shape[0]} rows, expected {n}")
+
+    def __len__(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def J(self) -> np.ndarray:
+        """Volume ratios ``det(F)``, ``shape=(n,)``."""
+        return np.linalg.det(self.F)
+
+    def take(self, index: np.ndarray) -> "ParticleSet":
+        """A new set with the rows ``index`` (a boolean mask or integer indices) of every array."""
+        return ParticleSet(**{f.name: getattr(self, f.name)[index].copy() for f in fields(self)})
+
+    def copy(self) -> "ParticleSet":
+        """A deep copy (used to restore the last converged state)."""
+        return ParticleSet(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+
+    @staticmethod
+    def concatenate(sets: "list[ParticleSet]") -> "ParticleSet":
+        """Join particle sets row-wise (e.g. after particles migrate between ranks)."""
+        return ParticleSet(
+            **{
+                f.name: np.concatenate([getattr(s, f.name) for s in sets])
+                for f in fields(ParticleSet)
+            }
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All arrays by name (for migration between ranks and output)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
