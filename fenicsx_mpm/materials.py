@@ -375,10 +375,10 @@ class HenckyVonMises(Material):
             np.eye(3) - 1.0 / 3.0 - n_hat[:, :, None] * n_hat[:, None, :]
         )
         T[:, diag, diag] = np.einsum("nac,nckl->nakl", C, de_diag)
-        T = T.reshape(n, 3, 3, 9)
-        out = np.einsum("nia,nabq->nibq", N, T)
-        out = np.einsum("nibq,njb->nijq", out, N)
-        return out.reshape(n, 3, 3, 3, 3)
+        # Back to the coordinate basis, dτ_ij = N_ia N_jb dτ̃_ab, as one (9 × 9) product per point
+        # (several times faster than chained einsums).
+        P = (N[:, :, None, :, None] * N[:, None, :, None, :]).reshape(n, 9, 9)
+        return (P @ T.reshape(n, 9, 9)).reshape(n, 3, 3, 3, 3)
 
 
 class HenckyElastic(HenckyVonMises):
