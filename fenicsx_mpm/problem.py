@@ -1,0 +1,638 @@
+"""The load-step driver: full Newton with the consistent tangent, step cutting, mesh motion.
+
+One load step of implicit quasi-static MPM:
+
+1. the particles sit in cells of the grid at the start of the step;
+2. Newton on the displacement increment Δu (P1-iso-P2): ΔF per child from a
+   compiled expression, F̄-patch modification, return mapping at every
+   particle, particle sums per child into quadrature coefficients, internal
+   force and tangent assembled by DOLFINx, a PETSc solve on the free DOFs
+   (active DOFs, i.e. nodes of cells holding particles, minus constrained
+   ones);
+3. on convergence the particle state, positions and the grid are updated at
+   once; a step that fails is cut in halves (bounded), and a step that still
+   fails raises :class:`ConvergenceError` with the last converged state intact.
+"""
+
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+import basix
+import dolfinx
+import dolfinx.fem
+import dolfinx.fem.petsc
+import dolfinx.la
+
+from fenicsx_mpm.boundary import DisplacementBC
+from fenicsx_mpm.forms import StepForms, create_step_forms
+from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion
+from fenicsx_mpm.particles import ParticleSet
+
+__all__ = ["ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
+
+_DEFAULT_PETSC_OPTIONS = {
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+}
+
+
+class ConvergenceError(RuntimeError):
+    """A load step did not converge even after the allowed step cuts.
+
+    Attributes:
+        step: Index (from 1) of the load step that failed.
+        history: Newton histories of the attempts of that step.
+    """
+
+    def __init__(self, message: str, step: int, history: "list[NewtonHistory]"):
+        super().__init__(message)
+        self.step = step
+        self.history = history
+
+
+class _StepFailure(Exception):
+    """An attempt at a (sub)step failed; the caller may cut the step."""
+
+
+@dataclass
+class NewtonHistory:
+    """Newton iterations of one (sub)step.
+
+    Attributes:
+        fraction: Fraction of the load step this attempt covered.
+        residuals: Normalised out-of-balance force after the predictor and each Newton solve.
+        solves: Linear solves (the predictor included).
+        converged: Whether the attempt converged.
+        reason: Why it failed, if it did.
+    """
+
+    fraction: float
+    residuals: list[float] = field(default_factory=list)
+    solves: int = 0
+    converged: bool = False
+    reason: str = ""
+
+
+@dataclass
+class StepResult:
+    """Outcome of one load step.
+
+    Attributes:
+        step: Index of the step (from 1).
+        attempts: Newton history of every attempt, converged or not, in order.
+        reactions: Reaction force (``shape=(3,)``) on each boundary condition, by name.
+        torques: Torque about its axis on each rotation boundary condition, by name.
+        cuts: How many times the step was halved.
+    """
+
+    step: int
+    attempts: list[NewtonHistory]
+    reactions: dict[str, np.ndarray]
+    torques: dict[str, float]
+    cuts: int
+
+    @property
+    def iterations(self) -> int:
+        """Newton iterations (linear solves, predictor included) of the converged attempts."""
+        return sum(a.solves for a in self.attempts if a.converged)
+
+    @property
+    def residuals(self) -> list[float]:
+        """Residual history of the converged attempts, concatenated."""
+        return [r for a in self.attempts if a.converged for r in a.residuals]
+
+
+class MPMProblem:
+    """Implicit quasi-static finite-strain MPM on a mesh of P2 parents.
+
+    Args:
+        msh: Mesh of affine tetrahedra; each cell is a P2 parent (an F̄ patch of 8 children).
+        particles: Material points owned by this rank (in owned cells).
+        material: A material, or a dict from material id to material.
+        bcs: Displacement boundary conditions (see :mod:`fenicsx_mpm.boundary`).
+        formulation: ``"F"`` (standard) or ``"Fbar"`` (F̄-patch).
+        mesh_motion: ``"reset"``, ``"follow"`` or a :class:`~fenicsx_mpm.motion.RigidRotation`.
+        gravity: Body force per unit mass, ``shape=(3,)``, or ``None``.
+        petsc_options: PETSc options of the linear solver (default: MUMPS LU).
+        petsc_options_prefix: Options prefix, as for DOLFINx problems.
+        rtol: Tolerance on the normalised out-of-balance force.
+        atol: Absolute tolerance on the out-of-balance force (for load-free steps).
+        max_iterations: Newton iterations per attempt.
+        max_cuts: How many times a failing step may be halved.
+        search: Particle locator with ``locate(x, cells)`` (default: the walking search).
+        on_lost: ``"raise"`` or ``"drop"`` (with a warning) for particles leaving the mesh.
+        form_compiler_options: Passed to FFCx.
+        jit_options: Passed to the JIT compiler.
+    """
+
+    def __init__(
+        self,
+        msh: dolfinx.mesh.Mesh,
+        particles: ParticleSet,
+        material,
+        *,
+        bcs: Sequence[DisplacementBC] = (),
+        formulation: str = "Fbar",
+        mesh_motion: MeshMotion = "reset",
+        gravity: Sequence[float] | None = None,
+        petsc_options: dict | None = None,
+        petsc_options_prefix: str = "mpm_",
+        rtol: float = 1e-9,
+        atol: float = 0.0,
+        max_iterations: int = 25,
+        max_cuts: int = 5,
+        search=None,
+        on_lost: str = "raise",
+        form_compiler_options: dict | None = None,
+        jit_options: dict | None = None,
+    ):
+        _check_mesh(msh)
+        if formulation not in ("F", "Fbar"):
+            raise ValueError(f"formulation must be 'F' or 'Fbar', got {formulation!r}")
+        if on_lost not in ("raise", "drop"):
+            raise ValueError(f"on_lost must be 'raise' or 'drop', got {on_lost!r}")
+        self.msh = msh
+        self.comm = msh.comm
+        self.materials = material if isinstance(material, dict) else {0: material}
+        small = {bool(getattr(m, "small_strain", False)) for m in self.materials.values()}
+        if len(small) != 1:
+            raise ValueError("materials mix small-strain and finite-strain kinematics")
+        self.small_strain = small.pop()
+        self.formulation = formulation
+        self.motion = as_mesh_motion(mesh_motion)
+        self.gravity = None if gravity is None else np.asarray(gravity, dtype=np.float64)
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.max_iterations, self.max_cuts = int(max_iterations), int(max_cuts)
+        self.on_lost = on_lost
+        self.step_index = 0
+        self.lost_gids: list[np.ndarray] = []
+
+        self.forms: StepForms = create_step_forms(
+            msh,
+            fbar=formulation == "Fbar",
+            small_strain=self.small_strain,
+            form_compiler_options=form_compiler_options,
+            jit_options=jit_options,
+        )
+        V = self.forms.V
+        self.V = V
+        imap = V.dofmap.index_map
+        self._num_owned_nodes = imap.size_local
+        self._global_dof0 = imap.local_range[0] * 3
+        self._X_nodes = V.tabulate_dof_coordinates()[:, :3].copy()  # initial grid nodes
+        self._iso = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
+        ncells = msh.topology.index_map(3).size_local
+        x = msh.geometry.x[msh.geometry.dofmaps[0][:ncells]]
+        self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
+        self.bcs = [self._synchronise_bc(bc) for bc in bcs]
+        self._constrained = np.zeros(imap.size_local * 3, dtype=bool)
+        for bc in self.bcs:
+            d = bc.dofs
+            self._constrained[d[d < imap.size_local * 3]] = True
+
+        opts = dict(_DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
+        self.ksp = PETSc.KSP().create(self.comm)
+        self.ksp.setOptionsPrefix(petsc_options_prefix)
+        db = PETSc.Options()
+        db.prefixPush(petsc_options_prefix)
+        for k, v in opts.items():
+            db[k] = v
+        db.prefixPop()
+        self.ksp.setFromOptions()
+        self._near_nullspace = opts.get("pc_type") == "gamg"
+
+        if search is None and self.motion != "follow":
+            from fenicsx_mpm.search import create_search
+
+            search = create_search(msh)
+        self.search = search
+        self.particles = self._validated(particles)
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _validated(self, particles: ParticleSet) -> ParticleSet:
+        ncells = self.msh.topology.index_map(3).size_local
+        bad = (particles.cell < 0) | (particles.cell >= ncells)
+        nbad = self.comm.allreduce(int(bad.sum()), op=MPI.SUM)
+        if nbad:
+            raise ValueError(
+                f"{nbad} particles are not in a cell owned by their rank (outside the mesh?)"
+            )
+        ids = np.unique(particles.material)
+        missing = [int(i) for i in ids if int(i) not in self.materials]
+        if missing:
+            raise ValueError(f"particles have material ids {missing} with no material given")
+        return particles
+
+    def _synchronise_bc(self, bc: DisplacementBC) -> DisplacementBC:
+        """Make every rank that holds a constrained node (owned or ghost) know it."""
+        imap = self.V.dofmap.index_map
+        marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
+        marker.array[:] = 0
+        marker.array[bc.nodes] = 1
+        marker.scatter_reverse(dolfinx.la.InsertMode.add)
+        marker.scatter_forward()
+        nodes = np.flatnonzero(marker.array > 0).astype(np.int32)
+        return DisplacementBC(bc.name, nodes, bc.components, bc.increment, bc.axis, bc.centre)
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def grid_nodes(self) -> np.ndarray:
+        """Current positions of the grid nodes (owned and ghost), ``shape=(num_nodes, 3)``."""
+        return self._X_nodes + self.forms.Ug.x.array.reshape(-1, 3)
+
+    def solve_step(self) -> StepResult:
+        """Advance one load step, cutting it in halves where Newton fails.
+
+        Returns:
+            The step's Newton histories, reactions and torques.
+
+        Raises:
+            ConvergenceError: If the step fails after ``max_cuts`` halvings; the problem is
+                left in its last converged state.
+        """
+        self.step_index += 1
+        attempts: list[NewtonHistory] = []
+        out: dict = {"reactions": {}, "torques": {}, "cuts": 0}
+        saved = (self.particles.copy(), self.forms.Ug.x.array.copy(), self._motion_state())
+        try:
+            self._advance(1.0, 0, attempts, out)
+        except _StepFailure as err:
+            self.particles, ug, motion = saved
+            self.forms.Ug.x.array[:] = ug
+            self._restore_motion(motion)
+            self.step_index -= 1
+            raise ConvergenceError(
+                f"load step {self.step_index + 1} did not converge after {self.max_cuts} "
+                f"step cuts ({err}); the last converged state is kept",
+                self.step_index + 1,
+                attempts,
+            ) from None
+        return StepResult(self.step_index, attempts, out["reactions"], out["torques"], out["cuts"])
+
+    def solve(
+        self,
+        num_steps: int,
+        *,
+        callback: Callable[[StepResult], None] | None = None,
+        progress: bool = True,
+    ) -> list[StepResult]:
+        """Advance ``num_steps`` load steps (with a progress bar on rank 0 if tqdm is present)."""
+        steps = range(num_steps)
+        bar = None
+        if progress and self.comm.rank == 0:
+            try:
+                from tqdm import tqdm
+
+                bar = tqdm(total=num_steps, desc="load steps", leave=False)
+            except ImportError:
+                bar = None
+        results = []
+        for _ in steps:
+            r = self.solve_step()
+            results.append(r)
+            if callback is not None:
+                callback(r)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(newton=r.iterations, cuts=r.cuts)
+        if bar is not None:
+            bar.close()
+        return results
+
+    # ------------------------------------------------------------------ the load step
+    def _motion_state(self):
+        return self.motion.angle if isinstance(self.motion, RigidRotation) else None
+
+    def _restore_motion(self, state) -> None:
+        if isinstance(self.motion, RigidRotation):
+            self.motion.angle = state
+
+    def _advance(self, fraction: float, depth: int, attempts: list, out: dict) -> None:
+        try:
+            self._attempt(fraction, attempts, out)
+        except _StepFailure:
+            if depth >= self.max_cuts:
+                raise
+            out["cuts"] += 1
+            self._advance(0.5 * fraction, depth + 1, attempts, out)
+            self._advance(0.5 * fraction, depth + 1, attempts, out)
+
+    def _attempt(self, fraction: float, attempts: list, out: dict) -> None:
+        history = NewtonHistory(fraction)
+        attempts.append(history)
+        p = self.particles
+        sf = self.forms
+        active_cells = np.unique(p.cell).astype(np.int32)
+        slot = np.searchsorted(active_cells, p.cell) * 8 + p.child  # particle → active child
+        nact = active_cells.size
+        forms = {name: sf.create(name, active_cells) for name in sf.compiled}
+
+        # DOFs: active (nodes of cells with particles, on any rank), free = active − constrained.
+        free_local = self._free_dofs(active_cells)
+        self._free_local = free_local
+        is_free = PETSc.IS().createGeneral(
+            (self._global_dof0 + free_local).astype(PETSc.IntType), comm=self.comm
+        )
+        owned = self._num_owned_nodes * 3
+
+        # Prescribed increments; the first solve is a linear predictor from Δu = 0 that
+        # carries them into the body through the tangent of the start-of-step state
+        # (lifting), so a homogeneous problem stays on its homogeneous path.
+        du = sf.du.x.array
+        du[:] = 0.0
+        x_nodes = self.grid_nodes
+        du_bc = np.zeros_like(du)
+        for bc in self.bcs:
+            du_bc[bc.dofs] = bc.values(x_nodes, fraction)
+        predictor = self.comm.allreduce(bool(np.any(du_bc != 0.0)), op=MPI.LOR)
+        fext = self._external_force(p)
+
+        V0 = p.volume0
+        vol_child = np.repeat(self._child_volume0[active_cells], 8)[:, None]
+        weight = np.zeros(nact * 8)
+        np.add.at(weight, slot, p.volume)  # particle volume held by each active child
+        self._set_quadrature(sf.w, active_cells, weight[:, None] / vol_child)
+
+        K = dolfinx.fem.petsc.create_matrix(forms["tangent"])
+        for it in range(self.max_iterations + 2):
+            dF_child = sf.dF_expr.eval(self.msh, active_cells).reshape(nact * 8, 3, 3)
+            dJ = np.linalg.det(dF_child)
+            if not np.all(np.isfinite(dJ)) or np.any(dJ[weight > 0] <= 0.0):
+                history.reason = "a child with particles was inverted (det ΔF ≤ 0)"
+                raise _StepFailure(history.reason)
+            if sf.fbar:
+                wsum = weight.reshape(nact, 8).sum(axis=1)
+                Jbar = (weight * dJ).reshape(nact, 8).sum(axis=1) / wsum
+                sf.Jbar.x.array[sf.Q0.dofmap.list[active_cells].ravel()] = Jbar
+                dF_child = np.cbrt(np.repeat(Jbar, 8) / dJ)[:, None, None] * dF_child
+            dFp = dF_child[slot]
+            update = self._constitutive_update(dFp, p)
+            if not np.all(np.isfinite(update["tau"])):
+                history.reason = "the constitutive update returned non-finite stresses"
+                raise _StepFailure(history.reason)
+
+            S = np.zeros((nact * 8, 9))
+            np.add.at(S, slot, V0[:, None] * update["tau"].reshape(-1, 9))
+            self._set_quadrature(sf.S, active_cells, S / vol_child)
+            b = np.zeros_like(du)
+            dolfinx.fem.assemble_vector(b, forms["residual"])
+            b = self._scatter_add(b)
+            r = b - fext
+
+            if not (predictor and it == 0):
+                rnorm, norm = self._residual_norms(b, fext, r, free_local)
+                history.residuals.append(norm)
+                if not np.isfinite(norm):
+                    history.reason = "non-finite out-of-balance force"
+                    raise _StepFailure(history.reason)
+                if norm <= self.rtol or rnorm <= self.atol:
+                    history.converged = True
+                    break
+                if len(history.residuals) > self.max_iterations:
+                    history.reason = (
+                        f"no convergence in {self.max_iterations} iterations (residual {norm:.3e})"
+                    )
+                    raise _StepFailure(history.reason)
+
+            A = np.zeros((nact * 8, 81))
+            np.add.at(A, slot, V0[:, None] * update["dtau_ddF"].reshape(-1, 81))
+            self._set_quadrature(sf.A, active_cells, A / vol_child)
+            self._assemble_tangent(K, forms)
+            if predictor and it == 0:
+                rhs = -(r[:owned] + self._matvec(K, du_bc[:owned]))[free_local]
+                du[:] = du_bc
+            else:
+                rhs = -r[free_local]
+            du[free_local] += self._solve(K, is_free, rhs)
+            history.solves += 1
+            sf.du.x.scatter_forward()
+
+        self._commit(fraction, update, dF_child[slot], r, out)
+
+    # ------------------------------------------------------------------ pieces of a step
+    def _free_dofs(self, active_cells: np.ndarray) -> np.ndarray:
+        imap = self.V.dofmap.index_map
+        marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
+        marker.array[:] = 0
+        marker.array[self.V.dofmap.list[active_cells].ravel()] = 1
+        marker.scatter_reverse(dolfinx.la.InsertMode.add)
+        active_nodes = marker.array[: imap.size_local] > 0
+        active = np.repeat(active_nodes, 3)
+        self._active_owned_dofs = active
+        return np.flatnonzero(active & ~self._constrained).astype(np.int64)
+
+    def _scatter_add(self, b: np.ndarray) -> np.ndarray:
+        """Accumulate ghost contributions on owners and refresh ghosts."""
+        vec = dolfinx.la.vector(self.V.dofmap.index_map, 3)
+        vec.array[:] = b
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        vec.scatter_forward()
+        return vec.array.copy()
+
+    def _set_quadrature(self, f: dolfinx.fem.Function, cells: np.ndarray, values: np.ndarray):
+        """Write per-child values ``shape=(len(cells) * 8, bs)`` into a quadrature function."""
+        bs = f.function_space.dofmap.bs
+        arr = f.x.array.reshape(-1, bs)
+        arr[:] = 0.0
+        arr[f.function_space.dofmap.list[cells].ravel()] = values
+
+    def _external_force(self, p: ParticleSet) -> np.ndarray:
+        f = np.zeros(self.forms.du.x.array.size)
+        if self.gravity is not None and len(p):
+            N = self._iso.tabulate(0, p.xi)[0, :, :, 0]  # (n, 10)
+            nodes = self.V.dofmap.list[p.cell]  # (n, 10)
+            force = (N * p.mass[:, None])[:, :, None] * self.gravity[None, None, :]
+            dofs = nodes[:, :, None] * 3 + np.arange(3)[None, None, :]
+            np.add.at(f, dofs.ravel(), force.ravel())
+        return self._scatter_add(f)
+
+    def _constitutive_update(self, dF: np.ndarray, p: ParticleSet) -> dict:
+        n = len(p)
+        out = {
+            "tau": np.empty((n, 3, 3)),
+            "be": np.empty((n, 3, 3)),
+            "eps_p": np.empty(n),
+            "dtau_ddF": np.empty((n, 3, 3, 3, 3)),
+        }
+        for mid, mat in self.materials.items():
+            sel = p.material == mid if len(self.materials) > 1 else slice(None)
+            upd = mat.update(dF[sel], p.be[sel], p.eps_p[sel])
+            for k in out:
+                out[k][sel] = getattr(upd, k)
+        return out
+
+    def _assemble_tangent(self, K: PETSc.Mat, forms: dict) -> None:
+        K.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(K, forms["tangent"])
+        K.assemble()
+        if self.forms.fbar:
+            C = dolfinx.fem.petsc.assemble_matrix(forms["coupling"])
+            C.assemble()
+            B = dolfinx.fem.petsc.assemble_matrix(forms["patch_gradient"])
+            B.assemble()
+            D = dolfinx.fem.petsc.assemble_vector(forms["patch_weight"])
+            D.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            with D.localForm() as d:
+                a = d.array
+                a[:] = np.divide(1.0, a, out=np.zeros_like(a), where=a != 0.0)
+            C.diagonalScale(R=D)
+            CDB = C.matMult(B)
+            K.axpy(1.0, CDB, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+            for m in (C, B, CDB, D):
+                m.destroy()
+
+    def _residual_norms(self, b, fext, r, free_local) -> tuple[float, float]:
+        """Out-of-balance norm on the free DOFs: absolute, and relative to the force level.
+
+        The force level is the larger of the internal force on all active DOFs (reactions
+        included) and the external force.
+        """
+        owned = self._num_owned_nodes * 3
+        ba = b[:owned][self._active_owned_dofs]
+        sq = np.array([ba @ ba, fext[:owned] @ fext[:owned], r[free_local] @ r[free_local]])
+        sq = self.comm.allreduce(sq, op=MPI.SUM)
+        ref, rnorm = np.sqrt(max(sq[0], sq[1])), float(np.sqrt(sq[2]))
+        return rnorm, (rnorm / ref if ref > 0 else 0.0)
+
+    def _matvec(self, K: PETSc.Mat, x_owned: np.ndarray) -> np.ndarray:
+        x, y = K.createVecs()
+        x.array[:] = x_owned
+        K.mult(x, y)
+        out = y.array.copy()
+        x.destroy()
+        y.destroy()
+        return out
+
+    def _solve(self, K: PETSc.Mat, is_free: PETSc.IS, rhs: np.ndarray) -> np.ndarray:
+        Kff = K.createSubMatrix(is_free, is_free)
+        if self._near_nullspace:
+            Kff.setNearNullSpace(self._rigid_body_modes(Kff, self._free_local))
+        self.ksp.setOperators(Kff)
+        b = Kff.createVecRight()
+        b.array[:] = rhs
+        x = Kff.createVecLeft()
+        self.ksp.solve(b, x)
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            Kff.destroy()
+            raise _StepFailure(f"linear solver failed (PETSc reason {reason})")
+        out = x.array.copy()
+        for o in (Kff, b, x):
+            o.destroy()
+        return out
+
+    def _rigid_body_modes(self, Kff: PETSc.Mat, free_local: np.ndarray) -> PETSc.NullSpace:
+        x = self.grid_nodes[free_local // 3]
+        comp = free_local % 3
+        basis = np.zeros((6, free_local.size))
+        for k in range(3):
+            basis[k, comp == k] = 1.0
+        for k, (i, j) in enumerate([(1, 2), (2, 0), (0, 1)]):  # rotations ω × x
+            basis[3 + k, comp == i] = -x[comp == i, j]
+            basis[3 + k, comp == j] = x[comp == j, i]
+        for k in range(6):  # modified Gram–Schmidt across ranks
+            for m in range(k):
+                basis[k] -= self.comm.allreduce(float(basis[k] @ basis[m])) * basis[m]
+            basis[k] /= np.sqrt(self.comm.allreduce(float(basis[k] @ basis[k])))
+        modes = []
+        for a in basis:
+            v = Kff.createVecLeft()
+            v.array[:] = a
+            modes.append(v)
+        return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
+
+    def _commit(self, fraction: float, update: dict, dFp: np.ndarray, r: np.ndarray, out: dict):
+        """Take the converged increment: particle state, positions, grid, search."""
+        p = self.particles
+        sf = self.forms
+        du = sf.du.x.array.reshape(-1, 3)
+        x_end_nodes = self.grid_nodes + du
+
+        # Reactions and torques from the out-of-balance force at constrained DOFs.
+        owned = self._num_owned_nodes
+        rn = r.reshape(-1, 3)
+        for bc in self.bcs:
+            nodes = bc.nodes[bc.nodes < owned]
+            react = self.comm.allreduce(rn[nodes].sum(axis=0), op=MPI.SUM)
+            out["reactions"][bc.name] = react
+            if bc.axis is not None:
+                arm = x_end_nodes[nodes] - bc.centre
+                torque = float(np.sum(np.cross(arm, rn[nodes]) @ bc.axis))
+                out["torques"][bc.name] = self.comm.allreduce(torque, op=MPI.SUM)
+
+        N = self._iso.tabulate(0, p.xi)[0, :, :, 0]
+        x_new = p.x + np.einsum("pa,pai->pi", N, du[self.V.dofmap.list[p.cell]])
+        F_new = dFp @ p.F
+
+        if self.motion == "follow":
+            cells, xi = p.cell, p.xi
+            keep = np.ones(len(p), dtype=bool)
+        else:
+            angle = None
+            if isinstance(self.motion, RigidRotation):
+                angle = self.motion.angle + fraction * self.motion.angle_per_step
+                X = _to_frame(self.motion, angle, x_new)
+            else:
+                X = x_new
+            res = self.search.locate(X, p.cell)
+            cells, xi = res.cells, res.xi
+            keep = cells >= 0
+            nlost = self.comm.allreduce(int((~keep).sum()), op=MPI.SUM)
+            if nlost and self.on_lost == "raise":
+                raise _StepFailure(
+                    f"{nlost} particles left the mesh (global ids {p.gid[~keep][:10].tolist()}...)"
+                )
+            if nlost:
+                warnings.warn(f"dropping {nlost} particles that left the mesh", stacklevel=3)
+                self.lost_gids.append(p.gid[~keep].copy())
+            if angle is not None:
+                self.motion.angle = angle
+
+        from fenicsx_mpm.subdivision import locate_child
+
+        p.x, p.F = x_new, F_new
+        p.be, p.tau, p.eps_p = update["be"], update["tau"], update["eps_p"]
+        p.volume = np.linalg.det(F_new) * p.volume0
+        p.cell, p.xi = np.asarray(cells, dtype=np.int32), np.asarray(xi)
+        p.child = np.where(keep, locate_child(p.xi) if len(p) else p.child, -1).astype(np.int32)
+        if not np.all(keep):
+            self.particles = p.take(keep)
+
+        if self.motion == "follow":
+            sf.Ug.x.array[:] += sf.du.x.array
+        elif isinstance(self.motion, RigidRotation):
+            sf.Ug.x.array[:] = self.motion.grid_displacement(self._X_nodes).ravel()
+        else:
+            sf.Ug.x.array[:] = 0.0
+        sf.du.x.array[:] = 0.0
+        self.particles = self._migrate(self.particles)
+
+    def _migrate(self, p: ParticleSet) -> ParticleSet:
+        if self.comm.size == 1:
+            return p
+        from fenicsx_mpm.migration import migrate_particles
+
+        return migrate_particles(self.msh, p)
+
+
+def _to_frame(motion: RigidRotation, angle: float, x: np.ndarray) -> np.ndarray:
+    saved = motion.angle
+    motion.angle = angle
+    try:
+        return motion.to_mesh_frame(x)
+    finally:
+        motion.angle = saved
+
+
+def _check_mesh(msh: dolfinx.mesh.Mesh) -> None:
+    if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
+        raise ValueError(f"the mesh must be tetrahedral, got {msh.topology.cell_type.name} cells")
+    if msh.geometry.cmap.degree != 1:
+        raise ValueError("the mesh geometry must be affine (degree-1 coordinate element)")
