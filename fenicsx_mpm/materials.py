@@ -168,6 +168,15 @@ class Material(abc.ABC):
         return dF, be_n, eps_p_n
 
 
+def _det3(A: np.ndarray) -> np.ndarray:
+    """Determinants of 3 × 3 matrices, ``shape=(n,)``; NaN propagates without warnings."""
+    return (
+        A[:, 0, 0] * (A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1])
+        - A[:, 0, 1] * (A[:, 1, 0] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 0])
+        + A[:, 0, 2] * (A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0])
+    )
+
+
 def _dlog_divided_differences(lam: np.ndarray) -> np.ndarray:
     """Divided differences of ln over the eigenvalues, for the Daleckii–Krein formula.
 
@@ -286,7 +295,10 @@ class HenckyVonMises(Material):
 
         Returns:
             The stress, new state and (optionally) tangent. ``eps_p`` grows by
-            the plastic multiplier Δγ = (ρ_tr − ρ_y)/(2μ) of the increment.
+            the plastic multiplier Δγ = (ρ_tr − ρ_y)/(2μ) = ‖Δεᵖ‖ of the
+            increment (the von Mises equivalent plastic strain is √(2/3) times
+            it). Points with ``det ΔF ≤ 0`` or non-finite input get NaN in every
+            output and ``plastic = False``.
         """
         dF, be_n, eps_p_n = self._check(dF, be_n, eps_p_n)
         _, mu, K = lame_parameters(self.E, self.nu)
@@ -295,10 +307,16 @@ class HenckyVonMises(Material):
         G = be_n @ np.swapaxes(dF, 1, 2)  # bᵉₙ ΔFᵀ
         b_tr = dF @ G
         b_tr = 0.5 * (b_tr + np.swapaxes(b_tr, 1, 2))
+        # Inverted or non-finite increments (and non-SPD trial states) are computed on a dummy
+        # identity state and flagged with NaN at the end, so no floating-point warnings escape.
+        bad = ~(_det3(dF) > 0.0) | ~np.isfinite(b_tr).all(axis=(1, 2))
+        b_tr[bad] = np.eye(3)
         lam, N = np.linalg.eigh(b_tr)  # b_tr = N diag(lam) Nᵀ
-        bad = ~(np.linalg.det(dF) > 0.0) | ~(lam[:, 0] > 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            eps_tr = 0.5 * np.log(lam)  # principal trial elastic log strains
+        not_spd = ~(lam[:, 0] > 0.0)
+        if np.any(not_spd):
+            bad |= not_spd
+            lam[not_spd], N[not_spd] = 1.0, np.eye(3)
+        eps_tr = 0.5 * np.log(lam)  # principal trial elastic log strains
         tr = eps_tr.sum(axis=1)
         s_tr = 2.0 * mu * (eps_tr - tr[:, None] / 3.0)  # principal trial deviator
         rho_tr = np.sqrt(np.einsum("na,na->n", s_tr, s_tr))
@@ -321,9 +339,7 @@ class HenckyVonMises(Material):
             be[plastic] = np.einsum("nia,na,nja->nij", Np, np.exp(2.0 * eps_e), Np)
         eps_p = eps_p_n + dgamma
         if np.any(bad):
-            tau[bad] = np.nan
-            be[bad] = np.nan
-            eps_p[bad] = np.nan
+            tau[bad], be[bad], eps_p[bad] = np.nan, np.nan, np.nan
 
         dtau = None
         if tangent:

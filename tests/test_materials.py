@@ -1,5 +1,7 @@
 """Constitutive models against closed forms, finite differences and brute force."""
 
+import warnings
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -124,11 +126,15 @@ def test_invalid_shapes(mat):
 
 
 def test_inverted_increment_is_not_finite(mat):
-    dF = eyes(2)
-    dF[1, 0, 0] = -1.0
-    out = mat.update(dF, eyes(2), np.zeros(2))
-    assert np.all(np.isfinite(out.tau[0])) and np.all(np.isnan(out.tau[1]))
-    assert np.all(np.isnan(out.dtau_ddF[1])) and not out.plastic[1]
+    dF = eyes(4)
+    dF[:, 0, 0] = [2.0, -1.0, 0.0, np.nan]  # fine, inverted, singular, non-finite
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = mat.update(dF, eyes(4), np.zeros(4))
+    assert np.all(np.isfinite(out.tau[0])) and out.plastic[0]
+    for name in ("tau", "be", "eps_p", "dtau_ddF"):
+        assert np.all(np.isnan(getattr(out, name)[1:])), name
+    assert not out.plastic[1:].any()
 
 
 def test_elastic_diagonal_closed_form():
