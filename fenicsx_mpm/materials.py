@@ -117,8 +117,8 @@ class Material(abc.ABC):
       ``be`` slot is reinterpreted (as :class:`LinearElastic` does).
     * ``small_strain = True`` tells the solver to use linearised kinematics
       (no push-forward, τ read as the Cauchy stress σ).
-    * Unphysical increments (``det ΔF ≤ 0``) give non-finite stresses rather
-      than an exception, so that the driver can detect them collectively
+    * Finite-strain models answer unphysical increments (``det ΔF ≤ 0``) with
+      NaN stresses rather than an exception, so that the driver can detect them collectively
       across MPI ranks and cut the load step.
 
     :meth:`_check` validates input shapes and can be reused by subclasses.
