@@ -272,10 +272,6 @@ def _select_cells(
         sel = np.flatnonzero(mask.astype(bool)).astype(np.int64)
     else:
         sel = np.arange(num_owned, dtype=np.int64)
-    if any(given):
-        total = msh.comm.allreduce(sel.size, op=MPI.SUM)
-        if total == 0:
-            raise ValueError("the region selects no cell of the mesh")
     return sel
 
 
@@ -327,11 +323,24 @@ def create_particles(
     _check_mesh(msh)
     points, weights = particle_rule(rule)
     num_owned = msh.topology.index_map(3).size_local
-    sel = _select_cells(msh, cells, cell_tags, tags, predicate)
-    rho = _per_cell(density, sel, num_owned, "density").astype(np.float64)
-    if np.any(rho <= 0.0):
-        raise ValueError("density must be positive")
-    mat = _per_cell(material, sel, num_owned, "material").astype(np.int32)
+    # Region and per-cell inputs are checked on every rank and refused on all of them
+    # together, so a bad input on one rank cannot leave the others waiting in a collective.
+    error = None
+    try:
+        sel = _select_cells(msh, cells, cell_tags, tags, predicate)
+        rho = _per_cell(density, sel, num_owned, "density").astype(np.float64)
+        if np.any(rho <= 0.0):
+            raise ValueError("density must be positive")
+        mat = _per_cell(material, sel, num_owned, "material").astype(np.int32)
+    except ValueError as e:
+        error = str(e)
+    errors = msh.comm.allgather(error)
+    if any(e is not None for e in errors):
+        rank = next(r for r, e in enumerate(errors) if e is not None)
+        raise ValueError(error if error is not None else f"on rank {rank}: {errors[rank]}")
+    given = cells is not None or cell_tags is not None or tags is not None or predicate is not None
+    if given and msh.comm.allreduce(sel.size, op=MPI.SUM) == 0:
+        raise ValueError("the region selects no cell of the mesh")
 
     m = points.shape[0]
     nodes = msh.geometry.x[msh.geometry.dofmaps[0][sel]].astype(np.float64)  # (k, 4, 3)
