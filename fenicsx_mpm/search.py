@@ -51,6 +51,7 @@ __all__ = [
     "WalkingSearch",
     "build_neighbour_table",
     "create_search",
+    "pull_back",
 ]
 
 
@@ -144,6 +145,68 @@ def _exterior_faces(msh: dolfinx.mesh.Mesh, ne: np.ndarray) -> np.ndarray:
     ext = np.zeros(ne.shape, dtype=bool)
     np.put_along_axis(ext, opposite, marker.array[c2f] == 1, axis=1)
     return ext & (ne < 0)
+
+
+def _affine_maps(v: np.ndarray) -> np.ndarray:
+    """Pull-backs ``ξ = K x + b`` of cells with vertex coordinates ``v``.
+
+    Args:
+        v: Vertex coordinates in DOLFINx order, ``shape=(m, 4, 3)``.
+
+    Returns:
+        ``[K | b]``, ``shape=(m, 3, 4)``.
+    """
+    x0 = v[:, 0, :]
+    d = v[:, 1:, :] - x0[:, None, :]  # rows: the columns a, b, c of J
+    a0, a1, a2 = d[:, 0, 0], d[:, 0, 1], d[:, 0, 2]
+    b0, b1, b2 = d[:, 1, 0], d[:, 1, 1], d[:, 1, 2]
+    c0, c1, c2 = d[:, 2, 0], d[:, 2, 1], d[:, 2, 2]
+    # Rows of J⁻¹ are b×c, c×a, a×b over det J.
+    k = np.empty((v.shape[0], 3, 4))
+    k[:, 0, 0] = b1 * c2 - b2 * c1
+    k[:, 0, 1] = b2 * c0 - b0 * c2
+    k[:, 0, 2] = b0 * c1 - b1 * c0
+    k[:, 1, 0] = c1 * a2 - c2 * a1
+    k[:, 1, 1] = c2 * a0 - c0 * a2
+    k[:, 1, 2] = c0 * a1 - c1 * a0
+    k[:, 2, 0] = a1 * b2 - a2 * b1
+    k[:, 2, 1] = a2 * b0 - a0 * b2
+    k[:, 2, 2] = a0 * b1 - a1 * b0
+    det = a0 * k[:, 0, 0] + a1 * k[:, 0, 1] + a2 * k[:, 0, 2]
+    if np.any(det == 0.0):
+        raise RuntimeError(f"{np.count_nonzero(det == 0.0)} degenerate (zero-volume) cells")
+    k[:, :, :3] /= det[:, None, None]
+    k[:, :, 3] = -np.einsum("mij,mj->mi", k[:, :, :3], x0)
+    return k
+
+
+def _apply(k: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``ξ = K X + b`` row by row, ``k`` of ``shape=(n, 3, 4)``, ``X`` of ``shape=(n, 3)``."""
+    Xh = np.empty((X.shape[0], 4))
+    Xh[:, :3] = X
+    Xh[:, 3] = 1.0
+    return np.einsum("nij,nj->ni", k, Xh)
+
+
+def pull_back(msh: dolfinx.mesh.Mesh, X: npt.ArrayLike, cells: npt.ArrayLike) -> np.ndarray:
+    """Reference coordinates of points in given local cells.
+
+    Args:
+        msh: A tetrahedral mesh with affine geometry.
+        X: Points in the mesh's own frame, ``shape=(n, 3)``.
+        cells: Local cell indices (owned or ghost), ``shape=(n,)``.
+
+    Returns:
+        ``ξ`` with ``X = x0 + J ξ``, ``J = [x1 − x0, x2 − x0, x3 − x0]`` of the
+        cell's geometry nodes in DOLFINx order, ``shape=(n, 3)``; the same
+        arithmetic as :meth:`WalkingSearch.locate`.
+    """
+    vertices = _cell_vertex_table(msh)
+    cells = np.asarray(cells, dtype=np.int32)
+    X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+    if cells.size == 0:
+        return np.empty((0, 3))
+    return _apply(_affine_maps(msh.geometry.x[vertices[cells]]), X)
 
 
 @dataclass(frozen=True)
@@ -303,28 +366,7 @@ class WalkingSearch:
         stamp = self._stamp
         stamp[cand] = np.arange(cand.size, dtype=np.int32)
         new = cand[stamp.take(cand) == np.arange(cand.size, dtype=np.int32)]
-        v = self._x.take(self._vertices.take(new, axis=0), axis=0)  # (m, 4, 3)
-        x0 = v[:, 0, :]
-        d = v[:, 1:, :] - x0[:, None, :]  # rows: the columns a, b, c of J
-        a0, a1, a2 = d[:, 0, 0], d[:, 0, 1], d[:, 0, 2]
-        b0, b1, b2 = d[:, 1, 0], d[:, 1, 1], d[:, 1, 2]
-        c0, c1, c2 = d[:, 2, 0], d[:, 2, 1], d[:, 2, 2]
-        # Rows of J⁻¹ are b×c, c×a, a×b over det J.
-        k = np.empty((new.size, 3, 4))
-        k[:, 0, 0] = b1 * c2 - b2 * c1
-        k[:, 0, 1] = b2 * c0 - b0 * c2
-        k[:, 0, 2] = b0 * c1 - b1 * c0
-        k[:, 1, 0] = c1 * a2 - c2 * a1
-        k[:, 1, 1] = c2 * a0 - c0 * a2
-        k[:, 1, 2] = c0 * a1 - c1 * a0
-        k[:, 2, 0] = a1 * b2 - a2 * b1
-        k[:, 2, 1] = a2 * b0 - a0 * b2
-        k[:, 2, 2] = a0 * b1 - a1 * b0
-        det = a0 * k[:, 0, 0] + a1 * k[:, 0, 1] + a2 * k[:, 0, 2]
-        if np.any(det == 0.0):
-            raise RuntimeError(f"degenerate (zero-volume) cells: {new[det == 0.0]}")
-        k[:, :, :3] /= det[:, None, None]
-        k[:, :, 3] = -np.einsum("mij,mj->mi", k[:, :, :3], x0)
+        k = _affine_maps(self._x.take(self._vertices.take(new, axis=0), axis=0))
         self._affine[new] = k
         self._computed[new] = True
 
@@ -340,8 +382,7 @@ class WalkingSearch:
         """
         cells = np.asarray(cells, dtype=np.int32)
         self._ensure(cells)
-        m = self._affine[cells]
-        return np.einsum("nij,nj->ni", m[:, :, :3], X) + m[:, :, 3]
+        return _apply(self._affine.take(cells, axis=0), np.asarray(X, dtype=np.float64))
 
     def _tree_locate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """DOLFINx's locator on the local mesh: cell (or ``-1``) and ξ of each point."""
