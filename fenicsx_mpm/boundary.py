@@ -19,6 +19,7 @@ import dolfinx.fem
 __all__ = [
     "DisplacementBC",
     "fixed",
+    "prescribed",
     "prescribed_displacement",
     "prescribed_rotation",
     "rotation_matrix",
@@ -97,6 +98,24 @@ def fixed(
     """Zero increments (a fixed support; one or two components make a roller)."""
     return DisplacementBC(
         name, _nodes_on_facets(V, facets), _check_components(components), lambda x, s: 0.0
+    )
+
+
+def prescribed(
+    V: dolfinx.fem.FunctionSpace,
+    facets: np.ndarray,
+    increment: Increment,
+    *,
+    components: Sequence[int] = (0, 1, 2),
+    name: str = "prescribed",
+) -> DisplacementBC:
+    """A general prescribed increment ``increment(x, fraction) -> shape=(m, 3)`` at the nodes.
+
+    ``x`` are the nodes' positions at the start of the step and ``fraction`` the part of
+    the load step being taken (1 unless the step is cut).
+    """
+    return DisplacementBC(
+        name, _nodes_on_facets(V, facets), _check_components(components), increment
     )
 
 

@@ -173,6 +173,10 @@ class MPMProblem:
         self.on_lost = on_lost
         self.step_index = 0
         self.lost_gids: list[np.ndarray] = []
+        # Δu and the out-of-balance force (reactions at constrained DOFs) of the last
+        # converged (sub)step, on the local DOFs.
+        self.last_increment: np.ndarray | None = None
+        self.last_out_of_balance: np.ndarray | None = None
 
         self.forms: StepForms = create_step_forms(
             msh,
@@ -191,11 +195,7 @@ class MPMProblem:
         ncells = msh.topology.index_map(3).size_local
         x = msh.geometry.x[msh.geometry.dofmaps[0][:ncells]]
         self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
-        self.bcs = [self._synchronise_bc(bc) for bc in bcs]
-        self._constrained = np.zeros(imap.size_local * 3, dtype=bool)
-        for bc in self.bcs:
-            d = bc.dofs
-            self._constrained[d[d < imap.size_local * 3]] = True
+        self.set_bcs(bcs)
 
         opts = dict(_DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
         self.ksp = PETSc.KSP().create(self.comm)
@@ -242,6 +242,15 @@ class MPMProblem:
         return DisplacementBC(bc.name, nodes, bc.components, bc.increment, bc.axis, bc.centre)
 
     # ------------------------------------------------------------------ public API
+    def set_bcs(self, bcs: Sequence[DisplacementBC]) -> None:
+        """Replace the boundary conditions (e.g. between the stages of an analysis)."""
+        self.bcs = [self._synchronise_bc(bc) for bc in bcs]
+        owned = self._num_owned_nodes * 3
+        self._constrained = np.zeros(owned, dtype=bool)
+        for bc in self.bcs:
+            d = bc.dofs
+            self._constrained[d[d < owned]] = True
+
     @property
     def grid_nodes(self) -> np.ndarray:
         """Current positions of the grid nodes (owned and ghost), ``shape=(num_nodes, 3)``."""
@@ -324,97 +333,126 @@ class MPMProblem:
             self._advance(0.5 * fraction, depth + 1, attempts, out)
             self._advance(0.5 * fraction, depth + 1, attempts, out)
 
+    def _begin(self, fraction: float) -> "_Step":
+        """Set up a (sub)step: active cells, free DOFs, forms, weights, loads."""
+        p, sf = self.particles, self.forms
+        st = _Step()
+        st.cells = np.unique(p.cell).astype(np.int32)
+        st.slot = np.searchsorted(st.cells, p.cell) * 8 + p.child  # particle → active child
+        st.forms = {name: sf.create(name, st.cells) for name in sf.compiled}
+        st.free = self._free_dofs(st.cells)
+        self._free_local = st.free
+        st.is_free = PETSc.IS().createGeneral(
+            (self._global_dof0 + st.free).astype(PETSc.IntType), comm=self.comm
+        )
+        st.du_bc = np.zeros_like(sf.du.x.array)
+        x_nodes = self.grid_nodes
+        for bc in self.bcs:
+            st.du_bc[bc.dofs] = bc.values(x_nodes, fraction)
+        st.fext = self._external_force(p)
+        st.vol_child = np.repeat(self._child_volume0[st.cells], 8)[:, None]
+        st.weight = np.zeros(st.cells.size * 8)
+        np.add.at(st.weight, st.slot, p.volume)  # particle volume held by each active child
+        self._set_quadrature(sf.w, st.cells, st.weight[:, None] / st.vol_child)
+        st.K = dolfinx.fem.petsc.create_matrix(st.forms["tangent"])
+        return st
+
+    def _evaluate(self, st: "_Step", *, tangent: bool) -> None:
+        """Stresses, out-of-balance force (and tangent) at the current Δu, stored on ``st``."""
+        p, sf = self.particles, self.forms
+        nact = st.cells.size
+        dF = sf.dF_expr.eval(self.msh, st.cells).reshape(nact * 8, 3, 3)
+        dJ = np.linalg.det(dF)
+        if not np.all(np.isfinite(dJ)) or np.any(dJ[st.weight > 0] <= 0.0):
+            raise _StepFailure("a child with particles was inverted (det ΔF ≤ 0)")
+        if sf.fbar:
+            w = st.weight.reshape(nact, 8)
+            Jbar = (w * dJ.reshape(nact, 8)).sum(axis=1) / w.sum(axis=1)
+            sf.Jbar.x.array[sf.Q0.dofmap.list[st.cells].ravel()] = Jbar
+            dF = np.cbrt(np.repeat(Jbar, 8) / dJ)[:, None, None] * dF
+        st.dFp = dF[st.slot]
+        st.update = self._constitutive_update(st.dFp, p)
+        if not np.all(np.isfinite(st.update["tau"])):
+            raise _StepFailure("the constitutive update returned non-finite stresses")
+        S = np.zeros((nact * 8, 9))
+        np.add.at(S, st.slot, p.volume0[:, None] * st.update["tau"].reshape(-1, 9))
+        self._set_quadrature(sf.S, st.cells, S / st.vol_child)
+        b = np.zeros_like(sf.du.x.array)
+        dolfinx.fem.assemble_vector(b, st.forms["residual"])
+        st.b = self._scatter_add(b)
+        st.r = st.b - st.fext
+        if tangent:
+            self._tangent_only(st)
+
+    def linearisation(self, du: np.ndarray) -> tuple[np.ndarray, PETSc.Mat, np.ndarray]:
+        """Out-of-balance force and consistent tangent at a given increment (nothing committed).
+
+        For checks of the tangent (Taylor tests) and for users' own solvers.
+
+        Args:
+            du: Increment Δu on the local DOFs (owned and ghost), ``shape=(num_nodes * 3,)``.
+
+        Returns:
+            The out-of-balance force on the owned DOFs, the tangent (a PETSc matrix on all
+            DOFs; rows of inactive DOFs are empty), and the local indices of the free DOFs.
+        """
+        st = self._begin(1.0)
+        self.forms.du.x.array[:] = du
+        self._evaluate(st, tangent=True)
+        self.forms.du.x.array[:] = 0.0
+        return st.r[: self._num_owned_nodes * 3].copy(), st.K, st.free
+
     def _attempt(self, fraction: float, attempts: list, out: dict) -> None:
         history = NewtonHistory(fraction)
         attempts.append(history)
-        p = self.particles
-        sf = self.forms
-        active_cells = np.unique(p.cell).astype(np.int32)
-        slot = np.searchsorted(active_cells, p.cell) * 8 + p.child  # particle → active child
-        nact = active_cells.size
-        forms = {name: sf.create(name, active_cells) for name in sf.compiled}
-
-        # DOFs: active (nodes of cells with particles, on any rank), free = active − constrained.
-        free_local = self._free_dofs(active_cells)
-        self._free_local = free_local
-        is_free = PETSc.IS().createGeneral(
-            (self._global_dof0 + free_local).astype(PETSc.IntType), comm=self.comm
-        )
+        st = self._begin(fraction)
         owned = self._num_owned_nodes * 3
-
-        # Prescribed increments; the first solve is a linear predictor from Δu = 0 that
-        # carries them into the body through the tangent of the start-of-step state
+        # The first solve is a linear predictor from Δu = 0 that carries the prescribed
+        # increments into the body through the tangent of the start-of-step state
         # (lifting), so a homogeneous problem stays on its homogeneous path.
-        du = sf.du.x.array
+        predictor = self.comm.allreduce(bool(np.any(st.du_bc != 0.0)), op=MPI.LOR)
+        du = self.forms.du.x.array
         du[:] = 0.0
-        x_nodes = self.grid_nodes
-        du_bc = np.zeros_like(du)
-        for bc in self.bcs:
-            du_bc[bc.dofs] = bc.values(x_nodes, fraction)
-        predictor = self.comm.allreduce(bool(np.any(du_bc != 0.0)), op=MPI.LOR)
-        fext = self._external_force(p)
+        try:
+            for it in range(self.max_iterations + 2):
+                first = predictor and it == 0
+                self._evaluate(st, tangent=False)
+                if not first:
+                    rnorm, norm = self._residual_norms(st.b, st.fext, st.r, st.free)
+                    history.residuals.append(norm)
+                    if not np.isfinite(norm):
+                        raise _StepFailure("non-finite out-of-balance force")
+                    if norm <= self.rtol or rnorm <= self.atol:
+                        history.converged = True
+                        break
+                    if len(history.residuals) > self.max_iterations:
+                        raise _StepFailure(
+                            f"no convergence in {self.max_iterations} iterations "
+                            f"(residual {norm:.3e})"
+                        )
+                self._tangent_only(st)
+                if first:
+                    rhs = -(st.r[:owned] + self._matvec(st.K, st.du_bc[:owned]))[st.free]
+                    du[:] = st.du_bc
+                else:
+                    rhs = -st.r[st.free]
+                du[st.free] += self._solve(st.K, st.is_free, rhs)
+                history.solves += 1
+                self.forms.du.x.scatter_forward()
+        except _StepFailure as err:
+            history.reason = str(err)
+            raise
+        finally:
+            st.K.destroy()
+        self._commit(fraction, st.update, st.dFp, st.r, out)
 
-        V0 = p.volume0
-        vol_child = np.repeat(self._child_volume0[active_cells], 8)[:, None]
-        weight = np.zeros(nact * 8)
-        np.add.at(weight, slot, p.volume)  # particle volume held by each active child
-        self._set_quadrature(sf.w, active_cells, weight[:, None] / vol_child)
-
-        K = dolfinx.fem.petsc.create_matrix(forms["tangent"])
-        for it in range(self.max_iterations + 2):
-            dF_child = sf.dF_expr.eval(self.msh, active_cells).reshape(nact * 8, 3, 3)
-            dJ = np.linalg.det(dF_child)
-            if not np.all(np.isfinite(dJ)) or np.any(dJ[weight > 0] <= 0.0):
-                history.reason = "a child with particles was inverted (det ΔF ≤ 0)"
-                raise _StepFailure(history.reason)
-            if sf.fbar:
-                wsum = weight.reshape(nact, 8).sum(axis=1)
-                Jbar = (weight * dJ).reshape(nact, 8).sum(axis=1) / wsum
-                sf.Jbar.x.array[sf.Q0.dofmap.list[active_cells].ravel()] = Jbar
-                dF_child = np.cbrt(np.repeat(Jbar, 8) / dJ)[:, None, None] * dF_child
-            dFp = dF_child[slot]
-            update = self._constitutive_update(dFp, p)
-            if not np.all(np.isfinite(update["tau"])):
-                history.reason = "the constitutive update returned non-finite stresses"
-                raise _StepFailure(history.reason)
-
-            S = np.zeros((nact * 8, 9))
-            np.add.at(S, slot, V0[:, None] * update["tau"].reshape(-1, 9))
-            self._set_quadrature(sf.S, active_cells, S / vol_child)
-            b = np.zeros_like(du)
-            dolfinx.fem.assemble_vector(b, forms["residual"])
-            b = self._scatter_add(b)
-            r = b - fext
-
-            if not (predictor and it == 0):
-                rnorm, norm = self._residual_norms(b, fext, r, free_local)
-                history.residuals.append(norm)
-                if not np.isfinite(norm):
-                    history.reason = "non-finite out-of-balance force"
-                    raise _StepFailure(history.reason)
-                if norm <= self.rtol or rnorm <= self.atol:
-                    history.converged = True
-                    break
-                if len(history.residuals) > self.max_iterations:
-                    history.reason = (
-                        f"no convergence in {self.max_iterations} iterations (residual {norm:.3e})"
-                    )
-                    raise _StepFailure(history.reason)
-
-            A = np.zeros((nact * 8, 81))
-            np.add.at(A, slot, V0[:, None] * update["dtau_ddF"].reshape(-1, 81))
-            self._set_quadrature(sf.A, active_cells, A / vol_child)
-            self._assemble_tangent(K, forms)
-            if predictor and it == 0:
-                rhs = -(r[:owned] + self._matvec(K, du_bc[:owned]))[free_local]
-                du[:] = du_bc
-            else:
-                rhs = -r[free_local]
-            du[free_local] += self._solve(K, is_free, rhs)
-            history.solves += 1
-            sf.du.x.scatter_forward()
-
-        self._commit(fraction, update, dF_child[slot], r, out)
+    def _tangent_only(self, st: "_Step") -> None:
+        """Assemble the tangent from the constitutive update already stored on ``st``."""
+        p, sf = self.particles, self.forms
+        A = np.zeros((st.cells.size * 8, 81))
+        np.add.at(A, st.slot, p.volume0[:, None] * st.update["dtau_ddF"].reshape(-1, 81))
+        self._set_quadrature(sf.A, st.cells, A / st.vol_child)
+        self._assemble_tangent(st.K, st.forms)
 
     # ------------------------------------------------------------------ pieces of a step
     def _free_dofs(self, active_cells: np.ndarray) -> np.ndarray:
@@ -611,6 +649,8 @@ class MPMProblem:
             sf.Ug.x.array[:] = self.motion.grid_displacement(self._X_nodes).ravel()
         else:
             sf.Ug.x.array[:] = 0.0
+        self.last_increment = sf.du.x.array.copy()
+        self.last_out_of_balance = r.copy()
         sf.du.x.array[:] = 0.0
         self.particles = self._migrate(self.particles)
 
@@ -620,6 +660,25 @@ class MPMProblem:
         from fenicsx_mpm.migration import migrate_particles
 
         return migrate_particles(self.msh, p)
+
+
+class _Step:
+    """Scratch data of one (sub)step attempt."""
+
+    cells: np.ndarray
+    slot: np.ndarray
+    forms: dict
+    free: np.ndarray
+    is_free: PETSc.IS
+    du_bc: np.ndarray
+    fext: np.ndarray
+    vol_child: np.ndarray
+    weight: np.ndarray
+    K: PETSc.Mat
+    dFp: np.ndarray
+    update: dict
+    b: np.ndarray
+    r: np.ndarray
 
 
 def _to_frame(motion: RigidRotation, angle: float, x: np.ndarray) -> np.ndarray:
@@ -634,5 +693,5 @@ def _to_frame(motion: RigidRotation, angle: float, x: np.ndarray) -> np.ndarray:
 def _check_mesh(msh: dolfinx.mesh.Mesh) -> None:
     if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
         raise ValueError(f"the mesh must be tetrahedral, got {msh.topology.cell_type.name} cells")
-    if msh.geometry.cmap.degree != 1:
+    if msh.geometry.cmaps[0].degree != 1:
         raise ValueError("the mesh geometry must be affine (degree-1 coordinate element)")

@@ -1,0 +1,348 @@
+"""The implicit core against independent references.
+
+Taylor tests of the consistent tangent (F and F̄), quadratic Newton convergence,
+the homogeneous stretch against the analytical curve, one small-strain step
+against DOLFINx's own FE solution, objectivity under a rigid rotation, and
+locking of a nearly incompressible thick cylinder against Lamé's solution.
+"""
+
+import itertools
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+import dolfinx
+import dolfinx.fem.petsc
+import ufl
+
+from fenicsx_mpm.boundary import (
+    fixed,
+    prescribed,
+    prescribed_displacement,
+    prescribed_rotation,
+    rotation_matrix,
+)
+from fenicsx_mpm.forms import iso_element
+from fenicsx_mpm.generation import create_particles
+from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
+from fenicsx_mpm.problem import MPMProblem
+from fenicsx_mpm.subdivision import child_quadrature
+
+E, NU, RHO_Y = 1.0e3, 0.0, 400.0
+TAU_Y = np.sqrt(1.5) * RHO_Y
+
+
+def _box(n, *, edge=2.0, distort=0.0):
+    msh = dolfinx.mesh.create_box(
+        MPI.COMM_WORLD, [[0, 0, 0], [edge] * 3], [n] * 3, dolfinx.mesh.CellType.tetrahedron
+    )
+    if distort:
+        x = msh.geometry.x
+        interior = np.all((x > 1e-12) & (x < edge - 1e-12), axis=1)
+        shift = distort * edge / n * np.sin(7.0 * x[:, [1, 2, 0]] + 3.0 * x[:, [2, 0, 1]])
+        x[interior] += shift[interior]  # a function of position: the same on every rank
+    return msh
+
+
+def _facets(msh, where):
+    return dolfinx.mesh.locate_entities_boundary(msh, msh.topology.dim - 1, where)
+
+
+def _stretch_bcs(V, msh, du, edge=2.0):
+    return [
+        fixed(V, _facets(msh, lambda x: np.isclose(x[0], 0.0)), components=[0], name="x0"),
+        fixed(V, _facets(msh, lambda x: np.isclose(x[1], 0.0)), components=[1], name="y0"),
+        fixed(V, _facets(msh, lambda x: np.isclose(x[2], 0.0)), components=[2], name="z0"),
+        prescribed_displacement(
+            V,
+            _facets(msh, lambda x: np.isclose(x[1], edge)),
+            [0, du, 0],
+            components=[1],
+            name="top",
+        ),
+    ]
+
+
+def _space(msh):
+    return dolfinx.fem.functionspace(msh, iso_element())
+
+
+def _node_field(V, fn):
+    """A smooth field evaluated at the iso nodes (owned and ghost), flattened."""
+    return fn(V.tabulate_dof_coordinates()).ravel()
+
+
+# --------------------------------------------------------------------------- Taylor test
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_taylor_tangent_distorted_partly_filled_plastic(formulation):
+    msh = _box(3, distort=0.15)
+    p = create_particles(msh, "degree-2", predicate=lambda x: x[0] < 1.3)
+    # A deviatoric pre-strain close to yield, so the increment below makes most points plastic.
+    mat = HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y)
+    a = 0.99 * RHO_Y / (2 * mat.mu) / np.sqrt(1.5)
+    p.be[:] = np.diag(np.exp(2 * np.array([-0.5 * a, a, -0.5 * a])))
+    V = _space(msh)
+    bcs = [fixed(V, _facets(msh, lambda x: np.isclose(x[0], 0.0)), name="x0")]
+    prob = MPMProblem(msh, p, mat, bcs=bcs, formulation=formulation, mesh_motion="reset")
+
+    def u0(x):
+        return np.stack(
+            [0.06 * x[:, 1] * x[:, 0], 0.15 * x[:, 0] ** 2, -0.03 * x[:, 2] * x[:, 0]], 1
+        )
+
+    def d(x):
+        return np.stack([np.sin(x[:, 1] + 2 * x[:, 2]), np.cos(3 * x[:, 0]), x[:, 0] * x[:, 1]], 1)
+
+    du0, dirn = _node_field(prob.V, u0), _node_field(prob.V, d)
+    r0, K, _ = prob.linearisation(du0)
+    owned = r0.size
+    x, y = K.createVecs()
+    x.array[:] = dirn[:owned]
+    K.mult(x, y)
+    Kd = y.array.copy()
+    active = np.flatnonzero(np.abs(Kd) + np.abs(r0) > 0)
+    errors = []
+    # Small enough that no particle crosses the yield surface between the perturbations.
+    for h in [1e-4, 5e-5, 2.5e-5, 1.25e-5]:
+        rh, Kh, _ = prob.linearisation(du0 + h * dirn)
+        Kh.destroy()
+        e = rh[active] - r0[active] - h * Kd[active]
+        errors.append(np.sqrt(msh.comm.allreduce(float(e @ e), op=MPI.SUM)))
+    first = np.sqrt(msh.comm.allreduce(float(Kd[active] @ Kd[active]), op=MPI.SUM)) * 1e-4
+    rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert errors[0] < 5e-2 * first, (errors, first)  # remainder ≪ first-order term
+    assert np.all(rates > 1.9), (rates, errors)
+    # The check is meaningful only if the increment makes particles plastic.
+    st = prob._begin(1.0)
+    prob.forms.du.x.array[:] = du0
+    prob._evaluate(st, tangent=False)
+    prob.forms.du.x.array[:] = 0.0
+    tau = st.update["tau"]
+    dev = tau - np.trace(tau, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3
+    rho = np.linalg.norm(dev, axis=(1, 2))
+    plastic = msh.comm.allreduce(int(np.sum(np.isclose(rho, RHO_Y, rtol=1e-9))), op=MPI.SUM)
+    total = msh.comm.allreduce(len(p), op=MPI.SUM)
+    assert plastic > 0.2 * total, (rho.min(), rho.max(), len(rho))
+    K.destroy()
+
+
+# --------------------------------------------------------------------------- homogeneous stretch
+def _child_centroid_stretch(formulation, *, n=1, steps=6, du=0.4):
+    msh = _box(n)
+    p = create_particles(msh, "child-centroid")
+    mat = HenckyVonMises(E=E, nu=NU, rho_y=RHO_Y)
+    prob = MPMProblem(msh, p, mat, formulation=formulation, mesh_motion="follow")
+    prob.set_bcs(_stretch_bcs(prob.V, msh, du))
+    results = [prob.solve_step() for _ in range(steps)]
+    return msh, prob, results
+
+
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_homogeneous_stretch_matches_analytical(formulation):
+    _, prob, results = _child_centroid_stretch(formulation, n=1, steps=1)
+    for s in range(2, 7):  # elastic steps 1-3, plastic 4-6 (yield at u = 1.2643)
+        results.append(prob.solve_step())
+        lam = 1.0 + 0.4 * s / 2.0
+        tau22 = min(E * np.log(lam), TAU_Y)
+        t = prob.particles.tau
+        np.testing.assert_allclose(t[:, 1, 1], tau22, rtol=1e-8)
+        np.testing.assert_allclose(t[:, 0, 0], 0.0, atol=1e-8 * TAU_Y)
+        J = lam if E * np.log(lam) < TAU_Y else np.exp(TAU_Y / E)
+        np.testing.assert_allclose(prob.particles.J, J, rtol=1e-8)
+        # Reaction on the top face: Cauchy stress × current area (4 J / λ).
+        area = 4.0 * J / lam
+        assert results[-1].reactions["top"][1] == pytest.approx(tau22 / J * area, rel=1e-8)
+
+
+def test_newton_converges_quadratically_on_plastic_step():
+    _, _, results = _child_centroid_stretch("Fbar", steps=4)
+    res = np.array(results[-1].residuals)  # step 4: first plastic step
+    assert results[-1].attempts[-1].converged and res[-1] < 1e-9
+    pairs = [(a, b) for a, b in itertools.pairwise(res) if a < 1e-1 and b > 1e-14]
+    assert pairs, res
+    for a, b in pairs:
+        assert np.log(b) / np.log(a) > 1.7, res  # order of convergence ≈ 2
+
+
+# --------------------------------------------------------------------------- plain FE
+def test_small_strain_step_equals_dolfinx_fe():
+    """Cantilever block under gravity and an end displacement: MPM one step == DOLFINx FE."""
+    msh = dolfinx.mesh.create_box(
+        MPI.COMM_WORLD, [[0, 0, 0], [4, 1, 1]], [6, 2, 2], dolfinx.mesh.CellType.tetrahedron
+    )
+    mat = LinearElastic(E=2.1e5, nu=0.3)
+    rho, g = 2.0, np.array([0.0, -0.5, -1.0])
+    p = create_particles(msh, "child-centroid", density=rho)
+    prob = MPMProblem(msh, p, mat, formulation="F", mesh_motion="reset", gravity=g)
+    V = prob.V
+    left = _facets(msh, lambda x: np.isclose(x[0], 0.0))
+    right = _facets(msh, lambda x: np.isclose(x[0], 4.0))
+    prob.set_bcs(
+        [
+            fixed(V, left, name="left"),
+            prescribed_displacement(V, right, [0.0, 0.0, 0.01], components=[2], name="right"),
+        ]
+    )
+    x0 = p.x.copy()
+    result = prob.solve_step()
+
+    # Plain DOLFINx FE on the same space with the exact per-child rule.
+    pts, wts = child_quadrature()
+    dx = ufl.dx(
+        metadata={"quadrature_rule": "custom", "quadrature_points": pts, "quadrature_weights": wts}
+    )
+    Vfe = dolfinx.fem.functionspace(msh, iso_element())
+    u, v = ufl.TrialFunction(Vfe), ufl.TestFunction(Vfe)
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    def sigma(w):
+        return mat.lmbda * ufl.tr(eps(w)) * ufl.Identity(3) + 2 * mat.mu * eps(w)
+
+    a = ufl.inner(sigma(u), eps(v)) * dx
+    L = ufl.inner(dolfinx.fem.Constant(msh, rho * g), v) * dx
+    fdim = msh.topology.dim - 1
+    bcs = [
+        dolfinx.fem.dirichletbc(
+            np.zeros(3), dolfinx.fem.locate_dofs_topological(Vfe, fdim, left), Vfe
+        )
+    ]
+    Vz = Vfe.sub(2)
+    bcs.append(
+        dolfinx.fem.dirichletbc(0.01, dolfinx.fem.locate_dofs_topological(Vz, fdim, right), Vz)
+    )
+    fe = dolfinx.fem.petsc.LinearProblem(
+        a,
+        L,
+        bcs=bcs,
+        petsc_options_prefix="fe_",
+        petsc_options={
+            "ksp_type": "preonly",
+            "pc_type": "lu",
+            "pc_factor_mat_solver_type": "mumps",
+        },
+    )
+    u_fe = fe.solve()
+    owned = V.dofmap.index_map.size_local * 3
+    du, ref = prob.last_increment[:owned], u_fe.x.array[:owned]
+    diff = msh.comm.allreduce(float(np.sum((du - ref) ** 2)), op=MPI.SUM)
+    norm = msh.comm.allreduce(float(np.sum(ref**2)), op=MPI.SUM)
+    assert np.sqrt(diff / norm) < 1e-10
+    assert result.iterations == 1
+    # Particles moved with the FE displacement evaluated at their positions.
+    u_at_particles = u_fe.eval(x0, p.cell)
+    np.testing.assert_allclose(
+        prob.particles.x - x0, u_at_particles, atol=1e-10 * np.abs(ref).max()
+    )
+
+
+# --------------------------------------------------------------------------- objectivity
+def test_objectivity_prestretched_block_rotated_90_degrees():
+    msh = _box(2, distort=0.1)
+    p = create_particles(msh, "degree-2")
+    mat = HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y)
+    prob = MPMProblem(msh, p, mat, formulation="Fbar", mesh_motion="follow")
+    boundary = _facets(msh, lambda x: np.full(x.shape[1], True))
+    U = np.diag([1.7, 0.75, 1.1])  # large enough to yield
+
+    def stretch(x, s):  # half of the stretch per step, in the current configuration
+        return x @ (np.diag(np.diag(U) ** (0.5 * s)) - np.eye(3)).T
+
+    prob.set_bcs([prescribed(prob.V, boundary, stretch, name="stretch")])
+    for _ in range(2):
+        prob.solve_step()
+    tau0, F0 = prob.particles.tau.copy(), prob.particles.F.copy()
+    np.testing.assert_allclose(F0, np.broadcast_to(U, F0.shape), atol=1e-10)
+    assert np.all(prob.particles.eps_p > 0)  # the pre-stretch yielded
+
+    axis, angle = [0.0, 0.0, 1.0], 0.5 * np.pi / 10
+    prob.set_bcs(
+        [prescribed_rotation(prob.V, boundary, axis=axis, centre=[0, 0, 0], angle_per_step=angle)]
+    )
+    for _ in range(10):
+        prob.solve_step()
+    R = rotation_matrix(axis, 0.5 * np.pi)
+    expected = R @ tau0 @ R.T
+    scale = np.abs(tau0).max()
+    np.testing.assert_allclose(prob.particles.tau, expected, atol=1e-8 * scale)
+    np.testing.assert_allclose(prob.particles.F, R @ F0, atol=1e-10)
+
+
+# --------------------------------------------------------------------------- locking
+def _quarter_cylinder(a, b, height, n):
+    """Quarter of a thick-walled cylinder: a box in (r, θ, z) mapped to x, y, z."""
+    msh = dolfinx.mesh.create_box(
+        MPI.COMM_WORLD,
+        [[a, 0.0, 0.0], [b, 0.5 * np.pi, height]],
+        [n, 2 * n, 1],
+        dolfinx.mesh.CellType.tetrahedron,
+    )
+    x = msh.geometry.x
+    r, t = x[:, 0].copy(), x[:, 1].copy()
+    x[:, 0], x[:, 1] = r * np.cos(t), r * np.sin(t)
+    return msh
+
+
+def _lame_force(E_, nu, a, b, height, delta):
+    """Radial force on the inner face of a quarter cylinder (plane strain), u_r(a) = δ."""
+    lmbda, mu = E_ * nu / ((1 + nu) * (1 - 2 * nu)), E_ / (2 * (1 + nu))
+    # u = A r + B / r with σ_rr(b) = 2(λ+μ)A − 2μB/b² = 0 and u(a) = δ.
+    B = delta / (mu * a / ((lmbda + mu) * b**2) + 1.0 / a)
+    A = mu * B / ((lmbda + mu) * b**2)
+    p = -(2 * (lmbda + mu) * A - 2 * mu * B / a**2)  # inner pressure
+    return p * a * height * 0.5 * np.pi  # ∫ p a dθ dz over a quarter
+
+
+@pytest.mark.parametrize("nu", [0.3, 0.4999])
+def test_locking_thick_cylinder_against_lame(nu):
+    # δ small enough for linear elasticity, large enough that round-off in the Hencky
+    # logarithm (≈1e-16 λ) stays below the Newton tolerance at ν = 0.4999.
+    a, b, height, delta = 1.0, 2.0, 0.25, 1e-3
+    msh = _quarter_cylinder(a, b, height, 4)
+    forces = {}
+    for formulation in ["F", "Fbar"]:
+        p = create_particles(msh, "child-centroid")
+        prob = MPMProblem(
+            msh,
+            p,
+            HenckyElastic(E=E, nu=nu),
+            formulation=formulation,
+            mesh_motion="reset",
+            rtol=1e-8,
+        )
+        V = prob.V
+
+        def radial(x, s):
+            r = np.linalg.norm(x[:, :2], axis=1)
+            return s * delta * np.stack([x[:, 0] / r, x[:, 1] / r, 0 * r], axis=1)
+
+        inner = _facets(msh, lambda x: np.isclose(np.hypot(x[0], x[1]), a))
+        prob.set_bcs(
+            [
+                prescribed(V, inner, radial, name="inner"),
+                fixed(V, _facets(msh, lambda x: np.isclose(x[1], 0.0)), components=[1], name="y0"),
+                fixed(V, _facets(msh, lambda x: np.isclose(x[0], 0.0)), components=[0], name="x0"),
+                fixed(
+                    V,
+                    _facets(msh, lambda x: np.isclose(x[2], 0.0) | np.isclose(x[2], height)),
+                    components=[2],
+                    name="z",
+                ),
+            ]
+        )
+        prob.solve_step()
+        # Radial resultant Σ f·e_r: free of the symmetry planes' reactions at the corners.
+        bc = prob.bcs[0]
+        nodes = bc.nodes[bc.nodes < V.dofmap.index_map.size_local]
+        x = prob.grid_nodes[nodes]
+        er = x[:, :2] / np.linalg.norm(x[:, :2], axis=1)[:, None]
+        f = prob.last_out_of_balance.reshape(-1, 3)[nodes, :2]
+        forces[formulation] = msh.comm.allreduce(float(np.sum(f * er)), op=MPI.SUM)
+    ref = _lame_force(E, nu, a, b, height, delta)
+    err = {k: abs(v / ref - 1.0) for k, v in forces.items()}
+    assert err["Fbar"] < 0.05
+    if nu > 0.49:
+        assert err["F"] > 0.5  # F locks: far too stiff
