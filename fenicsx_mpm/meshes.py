@@ -1,0 +1,373 @@
+"""Background meshes of the reference problems: the five-tet cube and the vane shear cylinder.
+
+Every mesh here is a mesh of P2 parents (linear tetrahedra as DOLFINx cells; each parent is
+split into 8 children by the displacement space), so a parent count ``n`` means ``8 n``
+linear tetrahedra in the analysis.
+
+* :func:`create_five_tet_cube`: the cube ``[0, edge]³`` cut into one central regular
+  tetrahedron and four corner tetrahedra (the paper's uniaxial stretch test: 5 parents,
+  40 children), with :func:`cube_boundary_facets` / :func:`cube_facet_tags` for its faces.
+* :func:`create_vane_mesh`: the Griffiths & Lane (1990) vane shear set-up meshed with
+  gmsh (OCC kernel: a soil cylinder minus the cruciform blade), refined at the blade tips,
+  with cell and facet tags (:data:`VANE_TAGS`). :func:`load_vane_mesh` reads the committed
+  copies in ``meshes/`` (``vane_coarse.xdmf``, ``vane_paper.xdmf``), written by
+  ``meshes/vane.py``, or generates a mesh when its file is missing.
+"""
+
+import os
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+import basix.ufl
+import dolfinx
+import dolfinx.io
+import dolfinx.mesh
+
+__all__ = [
+    "CUBE_TAGS",
+    "MESH_DIR",
+    "VANE_BLADE",
+    "VANE_BOTTOM",
+    "VANE_OUTER",
+    "VANE_SIZES",
+    "VANE_SOIL",
+    "VANE_TAGS",
+    "VANE_TOP",
+    "create_five_tet_cube",
+    "create_vane_mesh",
+    "cube_boundary_facets",
+    "cube_facet_tags",
+    "load_vane_mesh",
+    "write_mesh_with_tags",
+]
+
+MESH_DIR: Path = Path(__file__).resolve().parent.parent / "meshes"
+"""Folder of the committed meshes (``meshes/`` at the top of the source tree)."""
+
+CUBE_TAGS: dict[str, int] = {"x0": 1, "x1": 2, "y0": 3, "y1": 4, "z0": 5, "z1": 6}
+"""Facet tag of each face of the cube: ``x0`` is ``x = 0``, ``y1`` is ``y = edge``, etc."""
+
+VANE_SOIL: int = 1
+"""Cell tag of the soil volume."""
+VANE_BLADE: int = 2
+"""Facet tag of the blade surfaces (the cruciform slot cut out of the soil)."""
+VANE_OUTER: int = 3
+"""Facet tag of the outer cylindrical surface ``r = 3 r_v``."""
+VANE_TOP: int = 4
+"""Facet tag of the top surface ``z = H``."""
+VANE_BOTTOM: int = 5
+"""Facet tag of the bottom surface ``z = 0``."""
+VANE_TAGS: dict[str, int] = {
+    "soil": VANE_SOIL,
+    "blade": VANE_BLADE,
+    "outer": VANE_OUTER,
+    "top": VANE_TOP,
+    "bottom": VANE_BOTTOM,
+}
+"""All vane tags by name (``soil`` is a cell tag, the others are facet tags)."""
+
+VANE_SIZES: dict[str, float] = {"coarse": 1.4, "paper": 0.805}
+"""``size_factor`` of the named vane meshes: ``coarse`` (≈ 2 800 parents) and ``paper``
+(≈ 11 900 parents ≈ the paper's 95 456 linear tetrahedra)."""
+
+
+def _tet_element():
+    return basix.ufl.element("Lagrange", "tetrahedron", 1, shape=(3,))
+
+
+def create_five_tet_cube(comm: MPI.Comm, edge: float = 2.0) -> dolfinx.mesh.Mesh:
+    """The cube ``[0, edge]³`` split into 5 tetrahedra.
+
+    The central tetrahedron joins the four corners with an even number of unit coordinates
+    ((0,0,0), (1,1,0), (1,0,1), (0,1,1) scaled by ``edge``), a regular tetrahedron of volume
+    ``edge³/3``; each of the four other corners makes a corner tetrahedron with its three
+    neighbours (volume ``edge³/6``). All cells are positively oriented.
+
+    Args:
+        comm: Communicator; all cells are given on rank 0 and DOLFINx distributes them.
+        edge: Edge length of the cube.
+
+    Returns:
+        The mesh, 5 cells, 8 vertices.
+
+    Raises:
+        ValueError: If ``edge`` is not positive.
+    """
+    if not edge > 0.0:
+        raise ValueError(f"create_five_tet_cube: edge must be positive, got {edge}")
+    corners = np.array(
+        [[i, j, k] for k in (0, 1) for j in (0, 1) for i in (0, 1)], dtype=np.float64
+    )  # corner c = i + 2 j + 4 k
+    cells = np.array(
+        [
+            [0, 3, 5, 6],  # central: the even corners
+            [1, 0, 3, 5],  # corner (1,0,0)
+            [2, 0, 6, 3],  # corner (0,1,0)
+            [4, 0, 5, 6],  # corner (0,0,1)
+            [7, 3, 6, 5],  # corner (1,1,1)
+        ],
+        dtype=np.int64,
+    )
+    # Orient every cell positively (swap two vertices where the Jacobian is negative).
+    p = corners[cells]
+    det = np.linalg.det(p[:, 1:] - p[:, :1])
+    cells[det < 0] = cells[det < 0][:, [0, 2, 1, 3]]
+    if comm.rank != 0:
+        cells = np.empty((0, 4), dtype=np.int64)
+        x = np.empty((0, 3), dtype=np.float64)
+    else:
+        x = edge * corners
+    return dolfinx.mesh.create_mesh(comm, cells, _tet_element(), x)
+
+
+def cube_boundary_facets(
+    msh: dolfinx.mesh.Mesh, edge: float = 2.0, *, tol: float = 1e-10
+) -> dict[str, np.ndarray]:
+    """Local indices of the boundary facets on each face of the box ``[0, edge]³``.
+
+    Args:
+        msh: A mesh of the box (e.g. from :func:`create_five_tet_cube`), in its current
+            geometry.
+        edge: Edge length of the box.
+        tol: Absolute tolerance on the face coordinate, relative to ``edge``.
+
+    Returns:
+        ``{"x0": facets on x = 0, "x1": facets on x = edge, "y0", "y1", "z0", "z1"}``, each a
+        sorted int32 array of local facet indices (owned and ghost facets of this rank).
+    """
+    fdim = msh.topology.dim - 1
+    msh.topology.create_connectivity(fdim, fdim + 1)
+    out = {}
+    for axis, name in enumerate("xyz"):
+        for side, value in ((0, 0.0), (1, edge)):
+            out[f"{name}{side}"] = dolfinx.mesh.locate_entities_boundary(
+                msh, fdim, lambda x, a=axis, v=value: np.abs(x[a] - v) <= tol * edge
+            )
+    return out
+
+
+def cube_facet_tags(
+    msh: dolfinx.mesh.Mesh, edge: float = 2.0, *, tol: float = 1e-10
+) -> dolfinx.mesh.MeshTags:
+    """The faces of the box ``[0, edge]³`` as facet tags with the ids of :data:`CUBE_TAGS`.
+
+    Args:
+        msh: A mesh of the box.
+        edge: Edge length of the box.
+        tol: Relative tolerance on the face coordinate.
+
+    Returns:
+        Facet tags; every boundary facet carries the tag of its face.
+    """
+    facets = cube_boundary_facets(msh, edge, tol=tol)
+    index = np.concatenate([facets[k] for k in CUBE_TAGS]).astype(np.int32)
+    value = np.concatenate(
+        [np.full(facets[k].size, tag, dtype=np.int32) for k, tag in CUBE_TAGS.items()]
+    )
+    order = np.argsort(index, kind="stable")
+    tags = dolfinx.mesh.meshtags(msh, msh.topology.dim - 1, index[order], value[order])
+    tags.name = "facet_tags"
+    return tags
+
+
+def _build_vane_model(gmsh, r_v: float, size_factor: float, tip_size: float, outer_size: float):
+    """Add the vane geometry, physical groups and size field to the current gmsh model."""
+    radius, height, thickness = 3.0 * r_v, r_v, 0.1 * r_v
+    occ = gmsh.model.occ
+    cylinder = occ.addCylinder(0.0, 0.0, 0.0, 0.0, 0.0, height, radius)
+    # The plates stick out above and below so that no face of the cut is coplanar.
+    over = 0.1 * height
+    plate_x = occ.addBox(-r_v, -thickness / 2, -over, 2 * r_v, thickness, height + 2 * over)
+    plate_y = occ.addBox(-thickness / 2, -r_v, -over, thickness, 2 * r_v, height + 2 * over)
+    soil, _ = occ.cut([(3, cylinder)], [(3, plate_x), (3, plate_y)])
+    occ.synchronize()
+    if len(soil) != 1:
+        raise RuntimeError(f"vane mesh: the OCC cut gave {len(soil)} volumes, expected 1")
+
+    groups: dict[int, list[int]] = {VANE_BLADE: [], VANE_OUTER: [], VANE_TOP: [], VANE_BOTTOM: []}
+    eps = 1e-3 * r_v
+    for _, surface in gmsh.model.getBoundary(soil, oriented=False):
+        xmin, ymin, zmin, xmax, ymax, zmax = gmsh.model.getBoundingBox(2, surface)
+        if abs(zmin - height) < eps and abs(zmax - height) < eps:
+            groups[VANE_TOP].append(surface)
+        elif abs(zmin) < eps and abs(zmax) < eps:
+            groups[VANE_BOTTOM].append(surface)
+        elif max(abs(xmin), abs(xmax), abs(ymin), abs(ymax)) > 1.5 * r_v:
+            groups[VANE_OUTER].append(surface)
+        else:
+            groups[VANE_BLADE].append(surface)
+    names = {v: k for k, v in VANE_TAGS.items()}
+    for tag, surfaces in groups.items():
+        if not surfaces:
+            raise RuntimeError(f"vane mesh: no surface classified as {names[tag]}")
+        gmsh.model.addPhysicalGroup(2, surfaces, tag, name=names[tag])
+    gmsh.model.addPhysicalGroup(3, [soil[0][1]], VANE_SOIL, name="soil")
+
+    # Size: finest on the cylinder r = r_v swept by the blade tips (where the failure
+    # surface forms), growing linearly with |r - r_v| up to the outer size at 2 r_v away.
+    h_tip = tip_size * r_v * size_factor
+    h_out = outer_size * r_v * size_factor
+    field = gmsh.model.mesh.field.add("MathEval")
+    gmsh.model.mesh.field.setString(
+        field, "F", f"{h_tip}+({h_out}-{h_tip})*Min(1,Abs(Sqrt(x*x+y*y)-{r_v})/{2 * r_v})"
+    )
+    gmsh.model.mesh.field.setAsBackgroundMesh(field)
+    for option in (
+        "Mesh.MeshSizeExtendFromBoundary",
+        "Mesh.MeshSizeFromPoints",
+        "Mesh.MeshSizeFromCurvature",
+    ):
+        gmsh.option.setNumber(option, 0)
+    gmsh.option.setNumber("General.NumThreads", 1)  # deterministic meshes
+
+
+def create_vane_mesh(
+    comm: MPI.Comm,
+    *,
+    r_v: float = 0.05,
+    size_factor: float = VANE_SIZES["coarse"],
+    tip_size: float = 0.15,
+    outer_size: float = 0.6,
+    rank: int = 0,
+    verbose: bool = False,
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags, dolfinx.mesh.MeshTags]:
+    """Mesh the vane shear set-up with gmsh.
+
+    Soil cylinder of radius ``3 r_v`` and height ``H = r_v`` (axis ``z``, ``0 ≤ z ≤ H``) with
+    the blade cut out: two crossed plates through the axis, each ``2 r_v`` wide and
+    ``0.1 r_v`` thick, over the full height. The blade leaves a slot in the soil whose walls
+    are the blade surfaces.
+
+    Args:
+        comm: Communicator of the mesh.
+        r_v: Vane radius.
+        size_factor: Scales all element sizes (``VANE_SIZES`` holds the named meshes).
+        tip_size: Element size at ``r = r_v`` (the blade tips), as a multiple of
+            ``r_v * size_factor``.
+        outer_size: Element size at ``|r - r_v| ≥ 2 r_v`` (the outer surface), as a multiple
+            of ``r_v * size_factor``.
+        rank: Rank on which gmsh builds the model.
+        verbose: Let gmsh print its progress.
+
+    Returns:
+        ``(msh, cell_tags, facet_tags)``: the mesh of linear tetrahedra (P2 parents), cells
+        tagged :data:`VANE_SOIL`, facets tagged :data:`VANE_BLADE`, :data:`VANE_OUTER`,
+        :data:`VANE_TOP`, :data:`VANE_BOTTOM`.
+
+    Raises:
+        ValueError: If a size is not positive.
+        RuntimeError: If gmsh's geometry is not the expected one.
+    """
+    if not (r_v > 0 and size_factor > 0 and tip_size > 0 and outer_size > 0):
+        raise ValueError(
+            "create_vane_mesh: r_v, size_factor, tip_size and outer_size must be positive"
+        )
+    import gmsh
+
+    model = None
+    started = False
+    if comm.rank == rank:
+        started = not gmsh.isInitialized()
+        if started:
+            gmsh.initialize(interruptible=False)
+        gmsh.option.setNumber("General.Terminal", int(verbose))
+        gmsh.model.add("vane")
+        try:
+            _build_vane_model(gmsh, r_v, size_factor, tip_size, outer_size)
+            gmsh.model.mesh.generate(3)
+        except Exception:
+            gmsh.model.remove()
+            if started:
+                gmsh.finalize()
+            raise
+        model = gmsh.model
+    try:
+        data = dolfinx.io.gmsh.model_to_mesh(model, comm, rank, gdim=3)
+    finally:
+        if comm.rank == rank:
+            gmsh.model.remove()
+            if started:
+                gmsh.finalize()
+    data.mesh.name = "mesh"
+    data.cell_tags.name = "cell_tags"
+    data.facet_tags.name = "facet_tags"
+    return data.mesh, data.cell_tags, data.facet_tags
+
+
+def write_mesh_with_tags(
+    filename: str | Path,
+    msh: dolfinx.mesh.Mesh,
+    cell_tags: dolfinx.mesh.MeshTags,
+    facet_tags: dolfinx.mesh.MeshTags,
+) -> None:
+    """Write a mesh and its cell and facet tags to one XDMF file (HDF5 heavy data beside it).
+
+    The grids are named ``mesh``, ``cell_tags`` and ``facet_tags``; :func:`load_vane_mesh`
+    reads them back.
+
+    Args:
+        filename: The ``.xdmf`` file.
+        msh: The mesh.
+        cell_tags: Cell tags of ``msh``.
+        facet_tags: Facet tags of ``msh``.
+    """
+    msh.topology.create_connectivity(msh.topology.dim - 1, msh.topology.dim)
+    cell_tags.name = "cell_tags"
+    facet_tags.name = "facet_tags"
+    with dolfinx.io.XDMFFile(msh.comm, str(filename), "w") as xdmf:
+        xdmf.write_mesh(msh)
+        xdmf.write_meshtags(cell_tags, msh.geometry)
+        xdmf.write_meshtags(facet_tags, msh.geometry)
+
+
+def _read_mesh_with_tags(
+    comm: MPI.Comm, filename: Path
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags, dolfinx.mesh.MeshTags]:
+    with dolfinx.io.XDMFFile(comm, str(filename), "r") as xdmf:
+        msh = xdmf.read_mesh(name="mesh")
+        msh.topology.create_connectivity(msh.topology.dim - 1, msh.topology.dim)
+        cell_tags = xdmf.read_meshtags(msh, name="cell_tags")
+        facet_tags = xdmf.read_meshtags(msh, name="facet_tags")
+    return msh, cell_tags, facet_tags
+
+
+def load_vane_mesh(
+    comm: MPI.Comm, name: str | Path = "coarse", *, generate: bool = True
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags, dolfinx.mesh.MeshTags]:
+    """Read a vane mesh with its tags.
+
+    Args:
+        comm: Communicator of the mesh.
+        name: ``"coarse"`` or ``"paper"`` (the files ``meshes/vane_<name>.xdmf``), or the
+            path of an XDMF file written by :func:`write_mesh_with_tags`.
+        generate: For a named mesh whose file is missing, generate it with gmsh (and try to
+            write it to ``meshes/`` for the next time) instead of raising.
+
+    Returns:
+        ``(msh, cell_tags, facet_tags)`` with the tag ids of :data:`VANE_TAGS`.
+
+    Raises:
+        ValueError: If ``name`` is neither a named mesh nor an existing file.
+    """
+    if isinstance(name, str) and name in VANE_SIZES:
+        path = MESH_DIR / f"vane_{name}.xdmf"
+        if not path.exists():
+            if not generate:
+                raise ValueError(f"load_vane_mesh: {path} is missing (run meshes/vane.py)")
+            mesh_and_tags = create_vane_mesh(comm, size_factor=VANE_SIZES[name])
+            writable = comm.bcast(
+                bool(comm.rank != 0 or (MESH_DIR.is_dir() and os.access(MESH_DIR, os.W_OK))), root=0
+            )
+            if writable:
+                write_mesh_with_tags(path, *mesh_and_tags)
+            return mesh_and_tags
+        return _read_mesh_with_tags(comm, path)
+    path = Path(name)
+    if not path.exists():
+        raise ValueError(
+            f"load_vane_mesh: {name!r} is not one of {sorted(VANE_SIZES)} nor an existing file"
+        )
+    return _read_mesh_with_tags(comm, path)

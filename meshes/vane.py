@@ -1,0 +1,56 @@
+"""Generate the vane shear mesh (Griffiths & Lane 1990 set-up) and write it as XDMF.
+
+    python meshes/vane.py --size coarse     # -> meshes/vane_coarse.xdmf/.h5
+    python meshes/vane.py --size paper      # -> meshes/vane_paper.xdmf/.h5
+    python meshes/vane.py --size 1.0 --out /tmp/vane.xdmf
+
+The mesh holds the P2 parents (linear tets); the analysis splits each into 8 children.
+Prints the cell count and the generation time as JSON.
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+from fenicsx_mpm.meshes import MESH_DIR, VANE_SIZES, create_vane_mesh, write_mesh_with_tags
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--size", default="coarse", help=f"one of {sorted(VANE_SIZES)} or a size factor"
+    )
+    parser.add_argument("--r-v", type=float, default=0.05, help="vane radius r_v [m]")
+    parser.add_argument("--out", type=Path, default=None, help="output .xdmf file")
+    args = parser.parse_args()
+
+    if args.size in VANE_SIZES:
+        factor = VANE_SIZES[args.size]
+        out = args.out or MESH_DIR / f"vane_{args.size}.xdmf"
+    else:
+        factor = float(args.size)
+        out = args.out or MESH_DIR / f"vane_{factor:g}.xdmf"
+
+    comm = MPI.COMM_WORLD
+    start = time.perf_counter()
+    msh, cell_tags, facet_tags = create_vane_mesh(comm, r_v=args.r_v, size_factor=factor)
+    elapsed = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+    write_mesh_with_tags(out, msh, cell_tags, facet_tags)
+    num_cells = msh.topology.index_map(3).size_global
+    if comm.rank == 0:
+        summary = {
+            "file": str(out),
+            "size_factor": factor,
+            "parent_cells": num_cells,
+            "linear_children": 8 * num_cells,
+            "vertices": msh.topology.index_map(0).size_global,
+            "generation_seconds": round(elapsed, 3),
+        }
+        print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()
