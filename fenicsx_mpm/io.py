@@ -1,0 +1,467 @@
+"""Output for ParaView: particle point clouds and mesh fields as XDMF time series.
+
+Both writers keep the light data (XML) and the heavy data (HDF5) apart:
+
+* the HDF5 file is written with PETSc's HDF5 viewer, in parallel (each rank contributes
+  its rows, in rank order), and closed after every step, so the HDF5 library of the
+  DOLFINx/PETSc stack is the only one in the process (no h5py);
+* the XDMF file (a Temporal collection of Uniform grids, one per step) is rewritten by
+  rank 0 after every step, so a run that stops keeps every step already written.
+
+:class:`ParticleWriter` writes the material points as a Polyvertex grid with scalar,
+vector and tensor attributes. :class:`MeshWriter` writes fields on the mesh of children:
+each P2 parent is cut into its 8 linear children, whose nodes are the 10 nodes of the
+P1-iso-P2 space, so a displacement in that space is shown exactly (it is linear on each
+child); other continuous fields are interpolated into the iso space (exact for P1), and
+cell-wise constants (DG0) are written as cell data on the 8 children of each parent.
+
+Open the ``.xdmf`` file in ParaView with the *Xdmf3 Reader T* (or *XDMF Reader*); the time
+steps appear in the animation toolbar. Particles are best shown with the *Point Gaussian*
+representation.
+"""
+
+import os
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+import basix.ufl
+import dolfinx
+import dolfinx.fem
+import dolfinx.mesh
+
+from fenicsx_mpm.particles import ParticleSet
+from fenicsx_mpm.subdivision import CHILD_NODES
+
+__all__ = ["DEFAULT_PARTICLE_FIELDS", "PARTICLE_FIELDS", "MeshWriter", "ParticleWriter"]
+
+
+def _von_mises(p: ParticleSet) -> np.ndarray:
+    """√(3/2) ‖dev σ‖ of the Cauchy stress σ = τ / J."""
+    sigma = p.tau / p.J[:, None, None]
+    dev = sigma - np.einsum("nii->n", sigma)[:, None, None] / 3.0 * np.eye(3)
+    return np.sqrt(1.5 * np.einsum("nij,nij->n", dev, dev))
+
+
+PARTICLE_FIELDS: dict[str, Callable[[ParticleSet], np.ndarray]] = {
+    "volume": lambda p: p.volume,
+    "volume0": lambda p: p.volume0,
+    "mass": lambda p: p.mass,
+    "J": lambda p: p.J,
+    "von_mises": _von_mises,
+    "tau": lambda p: p.tau,
+    "F": lambda p: p.F,
+    "be": lambda p: p.be,
+    "eps_p": lambda p: p.eps_p,
+    "material": lambda p: p.material,
+    "gid": lambda p: p.gid,
+    "cell": lambda p: p.cell,
+    "child": lambda p: p.child,
+}
+"""Particle fields :class:`ParticleWriter` knows by name, each a function of the set."""
+
+DEFAULT_PARTICLE_FIELDS: tuple[str, ...] = (
+    "volume",
+    "J",
+    "von_mises",
+    "tau",
+    "eps_p",
+    "material",
+    "gid",
+)
+"""Fields written when none are named: J = det F, von Mises of the Cauchy stress τ/J."""
+
+_INT_MAX = np.iinfo(PETSc.IntType).max
+
+
+class _Series:
+    """An XDMF temporal collection with its heavy data in one HDF5 file written by PETSc."""
+
+    def __init__(self, comm: MPI.Comm, filename: str | Path, name: str):
+        path = Path(filename)
+        if path.suffix != ".xdmf":
+            raise ValueError(f"{name}: the file name must end in .xdmf, got {filename!r}")
+        self.comm = comm
+        self.xdmf = path
+        self.h5 = path.with_suffix(".h5")
+        self.name = name
+        self.grids: list[ET.Element] = []
+        self.times: list[float] = []
+        self._mode = "w"
+        self.closed = False
+        if comm.rank == 0:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        comm.Barrier()
+
+    def write_heavy(self, group: str, data: Mapping[str, np.ndarray]) -> dict[str, ET.Element]:
+        """Write the local rows of each array as ``/group/name``; return their DataItems.
+
+        Float arrays become PETSc Vecs (float64), integer arrays PETSc ISs (PetscInt), with
+        the trailing dimension as block size, so the datasets have ``shape=(N,)`` or
+        ``shape=(N, k)`` where ``N`` is the row count summed over ranks.
+        """
+        viewer = PETSc.ViewerHDF5().create(str(self.h5), mode=self._mode, comm=self.comm)
+        self._mode = "a"
+        items = {}
+        try:
+            viewer.pushGroup(group)
+            for name, local in data.items():
+                local = np.asarray(local)
+                rows = local.shape[0]
+                bs = int(np.prod(local.shape[1:], dtype=int))
+                total = self.comm.allreduce(rows)
+                integer = np.issubdtype(local.dtype, np.integer)
+                if integer:
+                    too_big = local.size and (local.max() > _INT_MAX or local.min() < -_INT_MAX)
+                    integer = not self.comm.allreduce(bool(too_big), op=MPI.LOR)
+                if integer:
+                    obj = PETSc.IS().createGeneral(
+                        np.ascontiguousarray(local, dtype=PETSc.IntType).ravel(), comm=self.comm
+                    )
+                    obj.setBlockSize(bs)
+                    kind = ("Int", np.dtype(PETSc.IntType).itemsize)
+                else:
+                    flat = np.ascontiguousarray(local, dtype=PETSc.ScalarType).ravel()
+                    obj = PETSc.Vec().createWithArray(
+                        flat, size=(flat.size, PETSc.DECIDE), bsize=bs, comm=self.comm
+                    )
+                    kind = ("Float", 8)
+                obj.setName(name)
+                obj.view(viewer)
+                obj.destroy()
+                dims = f"{total}" if local.ndim == 1 else f"{total} {bs}"
+                item = ET.Element(
+                    "DataItem",
+                    Dimensions=dims,
+                    NumberType=kind[0],
+                    Precision=str(kind[1]),
+                    Format="HDF",
+                )
+                item.text = f"{self.h5.name}:{group}/{name}"
+                items[name] = item
+            viewer.popGroup()
+        finally:
+            viewer.destroy()
+        return items
+
+    def add_grid(self, t: float, grid: ET.Element) -> None:
+        """Append a grid at time ``t`` and rewrite the XDMF file (rank 0)."""
+        ET.SubElement(grid, "Time", Value=repr(float(t)))
+        self.grids.append(grid)
+        self.times.append(float(t))
+        if self.comm.rank == 0:
+            root = ET.Element("Xdmf", Version="3.0")
+            domain = ET.SubElement(root, "Domain")
+            series = ET.SubElement(
+                domain, "Grid", Name=self.name, GridType="Collection", CollectionType="Temporal"
+            )
+            series.extend(self.grids)
+            ET.indent(root)
+            tmp = self.xdmf.with_name(self.xdmf.name + ".tmp")
+            with open(tmp, "wb") as f:
+                f.write(b'<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n')
+                ET.ElementTree(root).write(f, encoding="utf-8", xml_declaration=False)
+            os.replace(tmp, self.xdmf)
+        self.comm.Barrier()
+
+    def check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError(f"{self.name}: write after close ({self.xdmf})")
+
+    def check_time(self, t: float) -> None:
+        if self.times and not float(t) > self.times[-1]:
+            raise ValueError(f"{self.name}: time {t} does not follow the last one {self.times[-1]}")
+
+
+def _attribute(name: str, item: ET.Element, shape: tuple[int, ...], center: str) -> ET.Element:
+    """An XDMF Attribute for a field whose per-entity value has ``shape``."""
+    kinds = {(): "Scalar", (3,): "Vector", (3, 3): "Tensor", (9,): "Tensor"}
+    if shape not in kinds:
+        raise ValueError(
+            f"field {name!r}: per-entity shape {shape} is not scalar, (3,), (3, 3) or (9,)"
+        )
+    attr = ET.Element("Attribute", Name=name, AttributeType=kinds[shape], Center=center)
+    attr.append(item)
+    return attr
+
+
+class ParticleWriter:
+    """A time series of particle point clouds: XDMF (Polyvertex) with HDF5 heavy data.
+
+    Every rank writes the particles it owns; in the file they follow in rank order (use the
+    ``gid`` field to follow a particle). Each call to :meth:`write` adds one grid whose
+    points are the particle positions, with one attribute per field.
+
+    Args:
+        comm: Communicator of the particle sets (collective: all ranks call every method).
+        filename: The ``.xdmf`` file; the heavy data goes to the ``.h5`` file beside it.
+        fields: Names from :data:`PARTICLE_FIELDS` to write at every step.
+
+    Example:
+        >>> with ParticleWriter(MPI.COMM_WORLD, "out/particles.xdmf") as writer:
+        ...     writer.write(0.0, particles)
+    """
+
+    def __init__(
+        self,
+        comm: MPI.Comm,
+        filename: str | Path,
+        *,
+        fields: Iterable[str] = DEFAULT_PARTICLE_FIELDS,
+    ):
+        self.fields = tuple(fields)
+        unknown = [f for f in self.fields if f not in PARTICLE_FIELDS]
+        if unknown:
+            raise ValueError(
+                f"ParticleWriter: unknown fields {unknown}; known: {sorted(PARTICLE_FIELDS)}"
+            )
+        self._series = _Series(comm, filename, "particles")
+
+    @property
+    def filename(self) -> Path:
+        """The XDMF file."""
+        return self._series.xdmf
+
+    @property
+    def times(self) -> list[float]:
+        """The times written so far."""
+        return list(self._series.times)
+
+    def write(
+        self, t: float, particles: ParticleSet, extra: Mapping[str, np.ndarray] | None = None
+    ) -> None:
+        """Append the particles at time ``t``.
+
+        Args:
+            t: Time (or load factor) of the step; must increase from step to step.
+            particles: This rank's particles.
+            extra: More per-particle fields, each ``shape=(n,)``, ``(n, 3)``, ``(n, 3, 3)``
+                or ``(n, 9)`` with ``n = len(particles)``.
+
+        Raises:
+            ValueError: If ``t`` does not increase or an extra field has a wrong shape or
+                clashes with a field name.
+            RuntimeError: After :meth:`close`.
+        """
+        series = self._series
+        series.check_open()
+        series.check_time(t)
+        n = len(particles)
+        data: dict[str, np.ndarray] = {"x": particles.x}
+        for name in self.fields:
+            data[name] = PARTICLE_FIELDS[name](particles)
+        for name, value in (extra or {}).items():
+            value = np.asarray(value)
+            if name in data:
+                raise ValueError(f"ParticleWriter: extra field {name!r} clashes with a field")
+            if value.shape[:1] != (n,):
+                raise ValueError(
+                    f"ParticleWriter: extra field {name!r} has shape {value.shape}, "
+                    f"expected ({n}, ...)"
+                )
+            data[name] = value
+        data["topology"] = np.arange(n, dtype=PETSc.IntType) + (series.comm.exscan(n) or 0)
+        shapes = {k: v.shape[1:] for k, v in data.items()}
+        for k, s in shapes.items():
+            if k not in ("x", "topology"):
+                _attribute(k, ET.Element("DataItem"), s, "Node")  # validate before writing
+        step = len(series.times)
+        items = series.write_heavy(f"/Step{step}", data)
+
+        total = series.comm.allreduce(n)
+        grid = ET.Element("Grid", Name="particles", GridType="Uniform")
+        topology = ET.SubElement(
+            grid,
+            "Topology",
+            TopologyType="Polyvertex",
+            NumberOfElements=str(total),
+            NodesPerElement="1",
+        )
+        topology.append(items.pop("topology"))
+        geometry = ET.SubElement(grid, "Geometry", GeometryType="XYZ")
+        geometry.append(items.pop("x"))
+        for name, item in items.items():
+            grid.append(_attribute(name, item, shapes[name], "Node"))
+        series.add_grid(t, grid)
+
+    def close(self) -> None:
+        """Finish the series (the file is already complete after each write)."""
+        self._series.closed = True
+
+    def __enter__(self) -> "ParticleWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _is_dg0(V: dolfinx.fem.FunctionSpace) -> bool:
+    element = V.element.basix_element
+    return element.discontinuous and element.degree == 0
+
+
+class MeshWriter:
+    """Fields on the mesh of children as an XDMF time series (HDF5 heavy data).
+
+    The grid is the mesh of the 8 linear children of every parent cell; its nodes are the
+    nodes of the P1-iso-P2 space (parent vertices and edge midpoints). So
+
+    * a function in the (scalar, vector or tensor) P1-iso-P2 space is written exactly: its
+      nodal values, linear on each child, as ParaView shows them;
+    * another continuous function (P1, P2 Lagrange, ...) is first interpolated into the
+      iso space of the same value shape (exact for P1; the nodal values for P2);
+    * a DG0 function (e.g. a patch stress) is written as cell data, its parent value on
+      each of the 8 children.
+
+    DOLFINx's own ``XDMFFile`` writes a function only at the nodes of the coordinate element
+    (the parent vertices for this P1 mesh), losing the edge-midpoint values of the iso space;
+    ``VTXWriter`` with a P2 interpolant shows the quadratic interpolant rather than the
+    piecewise-linear field. This writer shows the field the analysis computes.
+
+    Args:
+        filename: The ``.xdmf`` file; the heavy data goes to the ``.h5`` file beside it.
+        msh: The parent mesh.
+        moving: Write the node positions at every step (for a mesh that moves: the
+            rotating vane mesh, a mesh that follows the body); otherwise once.
+    """
+
+    def __init__(self, filename: str | Path, msh: dolfinx.mesh.Mesh, *, moving: bool = False):
+        if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
+            raise ValueError("MeshWriter: the mesh must be tetrahedral")
+        self.msh = msh
+        self.moving = moving
+        self._series = _Series(msh.comm, filename, "mesh")
+        element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1)
+        self._S = dolfinx.fem.functionspace(msh, element)
+        self._iso: dict[tuple[int, ...], dolfinx.fem.Function] = {}
+        self._perm: dict[int, tuple[dolfinx.fem.FunctionSpace, np.ndarray]] = {}
+        self._mesh_items: tuple[ET.Element, ET.Element] | None = None
+        imap = self._S.dofmap.index_map
+        self._num_nodes = imap.size_local
+        self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
+        nodes = self._S.dofmap.list[: self._num_cells][:, CHILD_NODES].reshape(-1, 4)
+        self._topology = imap.local_to_global(nodes.ravel().astype(np.int32)).reshape(-1, 4)
+
+    @property
+    def filename(self) -> Path:
+        """The XDMF file."""
+        return self._series.xdmf
+
+    @property
+    def times(self) -> list[float]:
+        """The times written so far."""
+        return list(self._series.times)
+
+    def _node_map(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
+        """Local (block) dof of ``V`` at each owned writer node (both nodal at the iso nodes)."""
+        key = id(V)
+        if key not in self._perm or self._perm[key][0] is not V:
+            imap = self._S.dofmap.index_map
+            perm = np.empty(imap.size_local + imap.num_ghosts, dtype=np.int32)
+            perm[self._S.dofmap.list] = V.dofmap.list
+            self._perm[key] = (V, perm[: self._num_nodes])
+        return self._perm[key][1]
+
+    def _nodal_values(self, u: dolfinx.fem.Function) -> np.ndarray:
+        V = u.function_space
+        shape = tuple(V.value_shape)
+        if V.element.basix_element.family != basix.ElementFamily.iso:
+            if shape not in self._iso:
+                element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1, shape=shape)
+                self._iso[shape] = dolfinx.fem.Function(
+                    dolfinx.fem.functionspace(self.msh, element)
+                )
+            w = self._iso[shape]
+            w.interpolate(u)
+            u, V = w, w.function_space
+        u.x.scatter_forward()
+        bs = V.dofmap.bs
+        values = u.x.array.real.reshape(-1, bs)[self._node_map(V)]
+        return values.reshape((-1, *shape)) if shape else values[:, 0]
+
+    def write(self, t: float, functions: Iterable[dolfinx.fem.Function]) -> None:
+        """Append the functions at time ``t`` (collective).
+
+        Args:
+            t: Time (or load factor) of the step; must increase from step to step.
+            functions: Functions on the writer's mesh, each with a distinct ``name``, of
+                scalar, ``(3,)`` or ``(3, 3)`` value shape.
+
+        Raises:
+            ValueError: If ``t`` does not increase, a function lives on another mesh, two
+                functions share a name, or a shape is not supported.
+            RuntimeError: After :meth:`close`.
+        """
+        series = self._series
+        series.check_open()
+        series.check_time(t)
+        functions = list(functions)
+        names = [u.name for u in functions]
+        if len(set(names)) != len(names):
+            raise ValueError(f"MeshWriter: function names must differ, got {names}")
+        nodal: dict[str, np.ndarray] = {}
+        cell: dict[str, np.ndarray] = {}
+        for u in functions:
+            if u.function_space.mesh is not self.msh:
+                raise ValueError(f"MeshWriter: function {u.name!r} is on another mesh")
+            V = u.function_space
+            if _is_dg0(V):
+                bs = V.dofmap.bs
+                u.x.scatter_forward()
+                values = u.x.array.real.reshape(-1, bs)[V.dofmap.list[: self._num_cells, 0]]
+                shape = tuple(V.value_shape)
+                values = values.reshape((-1, *shape)) if shape else values[:, 0]
+                cell[u.name] = np.repeat(values, 8, axis=0)
+            else:
+                nodal[u.name] = self._nodal_values(u)
+        for name, values in (*nodal.items(), *cell.items()):
+            _attribute(name, ET.Element("DataItem"), values.shape[1:], "Node")
+
+        step = len(series.times)
+        data: dict[str, np.ndarray] = {}
+        if self._mesh_items is None or self.moving:
+            x = self._S.tabulate_dof_coordinates()[: self._num_nodes]
+            data["geometry"] = x
+            if self._mesh_items is None:
+                data["topology"] = self._topology
+        items = series.write_heavy(f"/Step{step}", {**data, **nodal, **cell})
+        if "topology" in items:
+            self._topology_item = items.pop("topology")
+        if "geometry" in items:
+            self._geometry_item = items.pop("geometry")
+        self._mesh_items = (self._topology_item, self._geometry_item)
+
+        total_cells = series.comm.allreduce(self._topology.shape[0])
+        grid = ET.Element("Grid", Name="mesh", GridType="Uniform")
+        topology = ET.SubElement(
+            grid, "Topology", TopologyType="Tetrahedron", NumberOfElements=str(total_cells)
+        )
+        topology.append(_copy(self._topology_item))
+        geometry = ET.SubElement(grid, "Geometry", GeometryType="XYZ")
+        geometry.append(_copy(self._geometry_item))
+        for name in nodal:
+            grid.append(_attribute(name, items[name], nodal[name].shape[1:], "Node"))
+        for name in cell:
+            grid.append(_attribute(name, items[name], cell[name].shape[1:], "Cell"))
+        series.add_grid(t, grid)
+
+    def close(self) -> None:
+        """Finish the series (the file is already complete after each write)."""
+        self._series.closed = True
+
+    def __enter__(self) -> "MeshWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _copy(item: ET.Element) -> ET.Element:
+    new = ET.Element(item.tag, item.attrib)
+    new.text = item.text
+    return new
