@@ -69,6 +69,20 @@ def _cell_vertex_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
     return msh.geometry.dofmaps[0][:, :4]
 
 
+def _facet_opposite(c2v: np.ndarray, c2f: np.ndarray, f2v: np.ndarray) -> np.ndarray:
+    """Local vertex of each cell opposite each of its local facets, ``shape=(nc, 4)``."""
+    # The vertex not on a facet: the cell's vertex sum minus the facet's.
+    opp = c2v.sum(axis=1, dtype=np.int64)[:, None] - f2v.sum(axis=1, dtype=np.int64)[c2f]
+    if np.array_equal(opp, c2v):
+        # DOLFINx numbers the facets of a tetrahedron as basix does: facet j opposite vertex j.
+        return np.broadcast_to(np.arange(4), c2v.shape)
+    match = c2v[:, None, :] == opp[:, :, None]  # (nc, facet, vertex)
+    opposite = np.argmax(match, axis=2)
+    if not match.any(axis=2).all():
+        raise RuntimeError("inconsistent cell-facet-vertex connectivity")
+    return opposite
+
+
 def build_neighbour_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
     """Cell-to-cell neighbour table across faces.
 
@@ -88,6 +102,11 @@ def build_neighbour_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
         ``-1`` means "no cell": a face of the domain boundary or a face
         between this rank's local mesh and another rank's cells.
     """
+    return _neighbours(msh)[0]
+
+
+def _neighbours(msh: dolfinx.mesh.Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The neighbour table, the cell-facet table and the vertex opposite each local facet."""
     _cell_vertex_table(msh)
     tdim = 3
     top = msh.topology
@@ -99,13 +118,7 @@ def build_neighbour_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
     c2f = top.connectivity(tdim, tdim - 1).array.reshape(-1, 4)[:nc]
     f2v = top.connectivity(tdim - 1, 0).array.reshape(-1, 3)
 
-    # Which local vertex each local facet is opposite to: the one of the
-    # cell's vertices that is not among the facet's three vertices.
-    fv = f2v[c2f]  # (nc, 4 facets, 3 vertices)
-    in_facet = (c2v[:, None, :, None] == fv[:, :, None, :]).any(axis=3)  # (nc, facet, vertex)
-    if not np.all(in_facet.sum(axis=2) == 3):
-        raise RuntimeError("inconsistent cell-facet-vertex connectivity")
-    opposite = np.argmin(in_facet, axis=2)  # (nc, 4): vertex opposite each local facet
+    opposite = _facet_opposite(c2v, c2f, f2v)
 
     f2c = top.connectivity(tdim - 1, tdim)
     offsets = f2c.offsets
@@ -121,10 +134,12 @@ def build_neighbour_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
     other = np.where(first[f] == own, second[f], first[f]).astype(np.int32)
     ne = np.full((nc, 4), -1, dtype=np.int32)
     np.put_along_axis(ne, opposite, other, axis=1)
-    return ne
+    return ne, c2f, opposite
 
 
-def _exterior_faces(msh: dolfinx.mesh.Mesh, ne: np.ndarray) -> np.ndarray:
+def _exterior_faces(
+    msh: dolfinx.mesh.Mesh, ne: np.ndarray, c2f: np.ndarray, opposite: np.ndarray
+) -> np.ndarray:
     """Which local ``-1`` faces of :func:`build_neighbour_table` lie on the domain boundary.
 
     Collective. Returns ``shape=(nc, 4)`` booleans: ``True`` for a face on the
@@ -132,16 +147,10 @@ def _exterior_faces(msh: dolfinx.mesh.Mesh, ne: np.ndarray) -> np.ndarray:
     between processes.
     """
     top = msh.topology
-    fmap = top.index_map(2)
-    marker = dolfinx.la.vector(fmap, 1, dtype=np.int32)
+    marker = dolfinx.la.vector(top.index_map(2), 1, dtype=np.int32)
     marker.array[:] = 0
     marker.array[dolfinx.mesh.exterior_facet_indices(top)] = 1
     marker.scatter_forward()
-    c2v = top.connectivity(3, 0).array.reshape(-1, 4)[: ne.shape[0]]
-    c2f = top.connectivity(3, 2).array.reshape(-1, 4)[: ne.shape[0]]
-    f2v = top.connectivity(2, 0).array.reshape(-1, 3)
-    in_facet = (c2v[:, None, :, None] == f2v[c2f][:, :, None, :]).any(axis=3)
-    opposite = np.argmin(in_facet, axis=2)
     ext = np.zeros(ne.shape, dtype=bool)
     np.put_along_axis(ext, opposite, marker.array[c2f] == 1, axis=1)
     return ext & (ne < 0)
@@ -157,26 +166,27 @@ def _affine_maps(v: np.ndarray) -> np.ndarray:
         ``[K | b]``, ``shape=(m, 3, 4)``.
     """
     x0 = v[:, 0, :]
-    d = v[:, 1:, :] - x0[:, None, :]  # rows: the columns a, b, c of J
-    a0, a1, a2 = d[:, 0, 0], d[:, 0, 1], d[:, 0, 2]
-    b0, b1, b2 = d[:, 1, 0], d[:, 1, 1], d[:, 1, 2]
-    c0, c1, c2 = d[:, 2, 0], d[:, 2, 1], d[:, 2, 2]
+    # Component-major copies: every operation below runs on contiguous rows.
+    d = np.ascontiguousarray((v[:, 1:, :] - x0[:, None, :]).transpose(1, 2, 0))  # (3, 3, m)
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = d  # a, b, c: the columns of J
     # Rows of J⁻¹ are b×c, c×a, a×b over det J.
-    k = np.empty((v.shape[0], 3, 4))
-    k[:, 0, 0] = b1 * c2 - b2 * c1
-    k[:, 0, 1] = b2 * c0 - b0 * c2
-    k[:, 0, 2] = b0 * c1 - b1 * c0
-    k[:, 1, 0] = c1 * a2 - c2 * a1
-    k[:, 1, 1] = c2 * a0 - c0 * a2
-    k[:, 1, 2] = c0 * a1 - c1 * a0
-    k[:, 2, 0] = a1 * b2 - a2 * b1
-    k[:, 2, 1] = a2 * b0 - a0 * b2
-    k[:, 2, 2] = a0 * b1 - a1 * b0
-    det = a0 * k[:, 0, 0] + a1 * k[:, 0, 1] + a2 * k[:, 0, 2]
+    k = np.empty((3, 4, v.shape[0]))
+    np.subtract(b1 * c2, b2 * c1, out=k[0, 0])
+    np.subtract(b2 * c0, b0 * c2, out=k[0, 1])
+    np.subtract(b0 * c1, b1 * c0, out=k[0, 2])
+    np.subtract(c1 * a2, c2 * a1, out=k[1, 0])
+    np.subtract(c2 * a0, c0 * a2, out=k[1, 1])
+    np.subtract(c0 * a1, c1 * a0, out=k[1, 2])
+    np.subtract(a1 * b2, a2 * b1, out=k[2, 0])
+    np.subtract(a2 * b0, a0 * b2, out=k[2, 1])
+    np.subtract(a0 * b1, a1 * b0, out=k[2, 2])
+    det = a0 * k[0, 0] + a1 * k[0, 1] + a2 * k[0, 2]
     if np.any(det == 0.0):
         raise RuntimeError(f"{np.count_nonzero(det == 0.0)} degenerate (zero-volume) cells")
-    k[:, :, :3] /= det[:, None, None]
-    k[:, :, 3] = -np.einsum("mij,mj->mi", k[:, :, :3], x0)
+    k[:, :3] /= det
+    x0t = np.ascontiguousarray(x0.T)
+    k[:, 3] = -(k[:, 0] * x0t[0] + k[:, 1] * x0t[1] + k[:, 2] * x0t[2])
+    k = k.transpose(2, 0, 1)
     return k
 
 
@@ -316,8 +326,8 @@ class WalkingSearch:
             raise ValueError(f"tol must be non-negative, got {tol}")
         self.msh = msh
         self._vertices = _cell_vertex_table(msh)
-        self.neighbours = build_neighbour_table(msh)
-        self._exterior = _exterior_faces(msh, self.neighbours)
+        self.neighbours, c2f, opposite = _neighbours(msh)
+        self._exterior = _exterior_faces(msh, self.neighbours, c2f, opposite)
         self._parallel = msh.comm.size > 1
         self.max_steps = int(max_steps)
         self._rel_tol = float(tol)
@@ -338,9 +348,11 @@ class WalkingSearch:
         x = self.msh.geometry.x
         nc = self.num_cells
         self._x = x
-        self._affine = np.empty((nc, 3, 4), dtype=np.float64)
-        self._computed = np.zeros(nc, dtype=bool)
-        self._stamp = np.empty(nc, dtype=np.int32)
+        # Filled (not just allocated) so that the operating system hands over
+        # the pages here, once, rather than page by page during the first walk.
+        self._affine = np.full((nc, 3, 4), np.nan)
+        self._computed = np.full(nc, False)
+        self._stamp = np.full(nc, -1, dtype=np.int32)
         self._tree = None
         # Rounding in ξ grows with |x| / h: scale the relative tolerance by it.
         if nc > 0:

@@ -327,3 +327,21 @@ def test_bad_input():
         search.locate(np.zeros((1, 3)), np.array([search.num_cells]))
     with pytest.raises(ValueError, match="orthogonal"):
         RigidMotion(rotation=2 * np.eye(3))
+
+
+def test_facet_opposite_general_numbering():
+    from fenicsx_mpm.search import _facet_opposite
+
+    msh = _box(2)
+    top = msh.topology
+    top.create_connectivity(3, 2)
+    top.create_connectivity(2, 0)
+    nc = top.index_map(3).size_local + top.index_map(3).num_ghosts
+    c2v = top.connectivity(3, 0).array.reshape(-1, 4)[:nc]
+    c2f = top.connectivity(3, 2).array.reshape(-1, 4)[:nc]
+    f2v = top.connectivity(2, 0).array.reshape(-1, 3)
+    rng = np.random.default_rng(41)
+    perm = np.argsort(rng.random((nc, 4)), axis=1)
+    opposite = _facet_opposite(c2v, np.take_along_axis(c2f, perm, axis=1), f2v)
+    # Facet k of the shuffled table is DOLFINx's facet perm[k], opposite vertex perm[k].
+    np.testing.assert_array_equal(opposite, perm)
