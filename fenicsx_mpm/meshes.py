@@ -132,7 +132,7 @@ def cube_boundary_facets(
         msh: A mesh of the box (e.g. from :func:`create_five_tet_cube`), in its current
             geometry.
         edge: Edge length of the box.
-        tol: Absolute tolerance on the face coordinate, relative to ``edge``.
+        tol: Tolerance on the face coordinate, as a fraction of ``edge``.
 
     Returns:
         ``{"x0": facets on x = 0, "x1": facets on x = edge, "y0", "y1", "z0", "z1"}``, each a

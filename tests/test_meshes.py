@@ -161,3 +161,21 @@ def test_vane_rejects_bad_input():
         create_vane_mesh(MPI.COMM_WORLD, size_factor=-1.0)
     with pytest.raises(ValueError, match="nowhere"):
         load_vane_mesh(MPI.COMM_WORLD, "nowhere")
+
+
+def test_load_vane_generates_missing_file(mpi_tmp_path, monkeypatch):
+    import fenicsx_mpm.meshes as meshes
+
+    comm = MPI.COMM_WORLD
+    monkeypatch.setattr(meshes, "MESH_DIR", mpi_tmp_path)
+    monkeypatch.setitem(meshes.VANE_SIZES, "coarse", 2.5)
+    with pytest.raises(ValueError, match="missing"):
+        load_vane_mesh(comm, "coarse", generate=False)
+    msh, cell_tags, facet_tags = load_vane_mesh(comm, "coarse")
+    assert (mpi_tmp_path / "vane_coarse.xdmf").exists()
+    msh2, cell_tags2, facet_tags2 = load_vane_mesh(comm, "coarse", generate=False)
+    n = msh.topology.index_map(3).size_global
+    assert msh2.topology.index_map(3).size_global == n
+    assert check_vane(msh2, cell_tags2, facet_tags2) == pytest.approx(
+        check_vane(msh, cell_tags, facet_tags), rel=1e-13
+    )
