@@ -202,6 +202,12 @@ class ParticleWriter:
         filename: The ``.xdmf`` file; the heavy data goes to the ``.h5`` file beside it.
         fields: Names from :data:`PARTICLE_FIELDS` to write at every step.
 
+    Note:
+        Integer fields (``material``, ``gid``, ...) are stored as PETSc integers (int32 in
+        this build) and fall back to float64 when a value does not fit. A step where no rank
+        has a particle is written with empty datasets, which VTK's reader reports as an
+        error and shows as an empty grid; the other steps are unaffected.
+
     Example:
         >>> with ParticleWriter(MPI.COMM_WORLD, "out/particles.xdmf") as writer:
         ...     writer.write(0.0, particles)
@@ -340,7 +346,8 @@ class MeshWriter:
         self._S = dolfinx.fem.functionspace(msh, element)
         self._iso: dict[tuple[int, ...], dolfinx.fem.Function] = {}
         self._perm: dict[int, tuple[dolfinx.fem.FunctionSpace, np.ndarray]] = {}
-        self._mesh_items: tuple[ET.Element, ET.Element] | None = None
+        self._topology_item: ET.Element | None = None
+        self._geometry_item: ET.Element | None = None
         imap = self._S.dofmap.index_map
         self._num_nodes = imap.size_local
         self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
@@ -424,17 +431,13 @@ class MeshWriter:
 
         step = len(series.times)
         data: dict[str, np.ndarray] = {}
-        if self._mesh_items is None or self.moving:
-            x = self._S.tabulate_dof_coordinates()[: self._num_nodes]
-            data["geometry"] = x
-            if self._mesh_items is None:
-                data["topology"] = self._topology
+        if self._geometry_item is None or self.moving:
+            data["geometry"] = self._S.tabulate_dof_coordinates()[: self._num_nodes]
+        if self._topology_item is None:
+            data["topology"] = self._topology
         items = series.write_heavy(f"/Step{step}", {**data, **nodal, **cell})
-        if "topology" in items:
-            self._topology_item = items.pop("topology")
-        if "geometry" in items:
-            self._geometry_item = items.pop("geometry")
-        self._mesh_items = (self._topology_item, self._geometry_item)
+        self._topology_item = items.pop("topology", self._topology_item)
+        self._geometry_item = items.pop("geometry", self._geometry_item)
 
         total_cells = series.comm.allreduce(self._topology.shape[0])
         grid = ET.Element("Grid", Name="mesh", GridType="Uniform")
