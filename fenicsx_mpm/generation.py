@@ -15,10 +15,10 @@ Named rules:
   and 7 put points on the cell boundary; both are refused (a negative volume is
   not a material point; a boundary point would stack particles of neighbouring
   cells at one position). Degrees 0, 1, 2, 6 and ≥ 9 are accepted.
-* ``"xg-N"``: basix's Xiao–Gimbutas rule of degree ``N`` (1..30): positive
+* ``"xg-N"``: basix's Xiao–Gimbutas rule of degree ``N`` (1..15): positive
   weights, interior points, few points.
 * ``"gj-N"``: basix's collapsed Gauss–Jacobi rule of degree ``N``: positive
-  weights, interior points, ``ceil((N + 2) / 2)³`` points.
+  weights, interior points, ``(N // 2 + 1)³`` points.
 * ``"paper11"``: 11 equal-weight points per parent, orbits 1 + 4 + 6, degree 3
   (see :func:`paper11_rule`).
 * ``"child-centroid"``: one point at each child centroid with the child's
@@ -144,8 +144,10 @@ def _basix_rule(kind: str, degree: int) -> tuple[np.ndarray, np.ndarray]:
         "xg": basix.QuadratureType.xiao_gimbutas,
         "gj": basix.QuadratureType.gauss_jacobi,
     }[kind]
-    if kind == "xg" and not 1 <= degree <= 30:
-        raise ValueError(f"rule 'xg-{degree}': Xiao–Gimbutas rules exist for degrees 1..30")
+    if kind == "xg" and not 1 <= degree <= 15:
+        raise ValueError(
+            f"rule 'xg-{degree}': basix has Xiao–Gimbutas tetrahedron rules of degree 1..15"
+        )
     pts, wts = basix.make_quadrature(basix.CellType.tetrahedron, degree, rule=qtype)
     pts = np.asarray(pts, dtype=np.float64)
     wts = np.asarray(wts, dtype=np.float64)

@@ -7,6 +7,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
+import basix
 import basix.ufl
 import dolfinx
 import ufl
@@ -162,6 +163,23 @@ def test_keast11_is_degree_4_and_refused():
         create_particles(msh, (pts, wts))
 
 
+def test_documented_basix_defaults_and_point_counts():
+    """The degree-N names accepted are exactly basix's positive, interior defaults."""
+    accepted = []
+    for d in range(0, 13):
+        pts, wts = basix.make_quadrature(basix.CellType.tetrahedron, d)
+        bary = np.hstack([1 - np.sum(pts, axis=1, keepdims=True), pts])
+        try:
+            particle_rule(f"degree-{d}")
+            accepted.append(d)
+            assert np.min(wts) > 0 and bary.min() > 0
+        except ValueError:
+            assert np.min(wts) < 0 or bary.min() < 1e-12
+    assert accepted == [0, 1, 2, 6, 9, 10, 11, 12]
+    for d in range(0, 7):
+        assert particle_rule(f"gj-{d}")[0].shape[0] == (d // 2 + 1) ** 3
+
+
 @pytest.mark.parametrize("rule", ["degree-3", "degree-7", "degree-8"])
 def test_basix_negative_weight_defaults_refused(rule):
     with pytest.raises(ValueError, match="negative weights"):
@@ -184,7 +202,7 @@ def test_bad_custom_rules_and_names_refused():
     with pytest.raises(ValueError, match="unknown particle rule"):
         particle_rule("gauss-11")
     with pytest.raises(ValueError, match="Xiao"):
-        particle_rule("xg-31")
+        particle_rule("xg-16")
     # A valid custom rule passes unchanged.
     pts, _ = particle_rule((np.array([[0.25, 0.25, 0.25]]), np.array([1.0 / 6.0])))
     np.testing.assert_array_equal(pts, [[0.25, 0.25, 0.25]])

@@ -8,6 +8,7 @@ import pytest
 import dolfinx
 
 from fenicsx_mpm.generation import create_particles
+from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.projection import p1_shape_functions, project_dg0, project_p1
 
 L = np.array([2.0, 1.0, 1.5])
@@ -204,7 +205,6 @@ def test_particles_outside_ignored_and_bad_values_refused():
     q = p.copy()
     extra = q.take(np.arange(min(3, len(q))))
     extra.cell[:] = -1
-    from fenicsx_mpm.particles import ParticleSet
 
     both = ParticleSet.concatenate([q, extra])
     u1 = project_p1(msh, both, np.concatenate([f, np.full(len(extra), 1e6)]))
@@ -235,3 +235,37 @@ def test_consistent_singular_refused():
     owned = lumped.x.array[:own]
     assert msh.comm.allreduce(int(np.count_nonzero(owned == 2.0)), op=MPI.SUM) == 4
     assert msh.comm.allreduce(int(np.count_nonzero(owned)), op=MPI.SUM) == 4
+
+
+def test_dg0_sums_particles_in_ghost_cells_onto_owner():
+    """Every rank puts one particle, of value rank + 1, in each of its local cells, ghosts too."""
+    msh = _mesh()
+    comm = msh.comm
+    imap = msh.topology.index_map(3)
+    nloc = imap.size_local + imap.num_ghosts
+    p = ParticleSet(
+        x=msh.geometry.x[msh.geometry.dofmaps[0][:nloc]].mean(axis=1),
+        volume0=np.full(nloc, 0.5),
+        mass=np.full(nloc, 0.5),
+        cell=np.arange(nloc, dtype=np.int32),
+        xi=np.full((nloc, 3), 0.25),
+        child=np.zeros(nloc, dtype=np.int32),
+        gid=np.arange(nloc, dtype=np.int64),
+    )
+    u = project_dg0(msh, p, np.full(nloc, comm.rank + 1.0))
+    # Expected: the mean of (rank + 1) over the owner and every rank that ghosts the cell.
+    ghosts = comm.allgather(imap.ghosts)
+    owned_g = imap.local_range[0] + np.arange(imap.size_local)
+    total = np.full(imap.size_local, comm.rank + 1.0)
+    count = np.ones(imap.size_local)
+    for r, g in enumerate(ghosts):
+        hit = np.isin(owned_g, g)
+        total[hit] += r + 1.0
+        count[hit] += 1.0
+    dofs = u.function_space.dofmap.list[: imap.size_local, 0]
+    np.testing.assert_allclose(u.x.array[dofs], total / count, rtol=1e-14)
+    if comm.size > 1:
+        assert comm.allreduce(int(np.count_nonzero(count > 1)), op=MPI.SUM) > 0
+    # Ghost entries carry the owners' values after the forward scatter.
+    ref = project_dg0(msh, p.take(np.arange(imap.size_local)), np.full(imap.size_local, 1.0))
+    np.testing.assert_allclose(ref.x.array, 1.0)
