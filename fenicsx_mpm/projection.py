@@ -41,28 +41,31 @@ def p1_shape_functions(xi: np.ndarray) -> np.ndarray:
 def _prepare(
     msh: dolfinx.mesh.Mesh, particles: ParticleSet, values: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-    """Active particle rows and their values flattened to ``(n_active, bs)``."""
+    """Active particle rows and their values flattened to ``(n_active, bs)``.
+
+    Bad input on any rank is refused on every rank, so no rank is left in a collective.
+    """
     values = np.asarray(values, dtype=np.float64)
     n = len(particles)
-    if values.ndim == 0 or values.shape[0] != n:
-        raise ValueError(f"values must have one row per particle ({n}), got shape {values.shape}")
     num_cells = msh.topology.index_map(3).size_local + msh.topology.index_map(3).num_ghosts
     cell = np.asarray(particles.cell)
-    if np.any(cell >= num_cells):
-        raise ValueError(
-            f"particle cells must be local cell indices below {num_cells} (or -1 for none)"
-        )
+    error = None
+    if values.ndim == 0 or values.shape[0] != n:
+        error = f"values must have one row per particle ({n}), got shape {values.shape}"
+    elif np.any(cell >= num_cells):
+        error = f"particle cells must be local cell indices below {num_cells} (or -1 for none)"
+    errors = msh.comm.allgather(error)
+    if any(e is not None for e in errors):
+        rank = next(r for r, e in enumerate(errors) if e is not None)
+        raise ValueError(error if error is not None else f"on rank {rank}: {errors[rank]}")
     active = np.flatnonzero(cell >= 0)
     shape = values.shape[1:]
     return active, values[active].reshape(active.size, int(np.prod(shape))), shape
 
 
-def _element(family: str, shape: tuple[int, ...]):
-    return (
-        (family, 0 if family == "DG" else 1, shape)
-        if shape
-        else (family, 0 if family == "DG" else 1)
-    )
+def _element(family: str, degree: int, shape: tuple[int, ...]) -> tuple:
+    """A DOLFINx element description, scalar when ``shape`` is empty."""
+    return (family, degree, shape) if shape else (family, degree)
 
 
 def project_dg0(
@@ -95,7 +98,7 @@ def project_dg0(
         Particles with ``cell == -1`` (outside the mesh) are ignored.
     """
     active, f, shape = _prepare(msh, particles, values)
-    V = dolfinx.fem.functionspace(msh, _element("DG", shape))
+    V = dolfinx.fem.functionspace(msh, _element("DG", 0, shape))
     u = dolfinx.fem.Function(V, name=name) if name else dolfinx.fem.Function(V)
     bs = V.dofmap.index_map_bs
     imap = V.dofmap.index_map
@@ -216,7 +219,7 @@ def project_p1(
         mass matrix is non-singular, which ``lumped=False`` requires of every filled cell.
     """
     active, f, shape = _prepare(msh, particles, values)
-    V = dolfinx.fem.functionspace(msh, _element("Lagrange", shape))
+    V = dolfinx.fem.functionspace(msh, _element("Lagrange", 1, shape))
     u = dolfinx.fem.Function(V, name=name) if name else dolfinx.fem.Function(V)
     bs = V.dofmap.index_map_bs
     imap = V.dofmap.index_map

@@ -212,7 +212,8 @@ def test_particles_outside_ignored_and_bad_values_refused():
     d1 = project_dg0(msh, both, np.concatenate([f, np.full(len(extra), 1e6)]))
     assert np.abs(d1.x.array).max() < 10.0
     with pytest.raises(ValueError, match="one row per particle"):
-        project_dg0(msh, p, f[:-1] if len(f) else np.zeros(1))
+        # Wrong on rank 0 only: every rank refuses (none is left waiting in a scatter).
+        project_dg0(msh, p, np.zeros(len(f) + 1) if msh.comm.rank == 0 else f)
     bad = p.copy()
     bad.cell[:] = 10**8
     with pytest.raises(ValueError, match="local cell indices"):
