@@ -444,7 +444,10 @@ class WalkingSearch:
 
         Note:
             ``-1`` in ``cells`` means "no cell". Not collective: ranks may call
-            it with different numbers of points.
+            it with different numbers of points. A point handed to the fallback
+            goes to the colliding cell (by DOLFINx's own collision tolerance,
+            about 1e-6 of the cell size) whose smallest barycentric coordinate
+            is largest.
         """
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != 3:
