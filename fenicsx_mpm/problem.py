@@ -29,10 +29,13 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import dolfinx.la
 
-from fenicsx_mpm.boundary import DisplacementBC
+from fenicsx_mpm.boundary import DisplacementBC, rotation_matrix
 from fenicsx_mpm.forms import StepForms, create_step_forms
+from fenicsx_mpm.migration import LostParticlesError, migrate_particles
 from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion
 from fenicsx_mpm.particles import ParticleSet
+from fenicsx_mpm.search import RigidMotion, create_search
+from fenicsx_mpm.subdivision import CHILD_NODES, locate_child
 
 __all__ = ["ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
 
@@ -173,6 +176,7 @@ class MPMProblem:
         self.on_lost = on_lost
         self.step_index = 0
         self.lost_gids: list[np.ndarray] = []
+        self.search_statistics: list = []  # one SearchResult per (sub)step with a search
         # Δu and the out-of-balance force (reactions at constrained DOFs) of the last
         # converged (sub)step, on the local DOFs.
         self.last_increment: np.ndarray | None = None
@@ -206,11 +210,10 @@ class MPMProblem:
             db[k] = v
         db.prefixPop()
         self.ksp.setFromOptions()
+        self._operator_size = None
         self._near_nullspace = opts.get("pc_type") == "gamg"
 
         if search is None and self.motion != "follow":
-            from fenicsx_mpm.search import create_search
-
             search = create_search(msh)
         self.search = search
         self.particles = self._validated(particles)
@@ -272,11 +275,11 @@ class MPMProblem:
         saved = (self.particles.copy(), self.forms.Ug.x.array.copy(), self._motion_state())
         try:
             self._advance(1.0, 0, attempts, out)
+        except LostParticlesError:
+            self._restore(saved)
+            raise
         except _StepFailure as err:
-            self.particles, ug, motion = saved
-            self.forms.Ug.x.array[:] = ug
-            self._restore_motion(motion)
-            self.step_index -= 1
+            self._restore(saved)
             raise ConvergenceError(
                 f"load step {self.step_index + 1} did not converge after {self.max_cuts} "
                 f"step cuts ({err}); the last converged state is kept",
@@ -316,6 +319,12 @@ class MPMProblem:
         return results
 
     # ------------------------------------------------------------------ the load step
+    def _restore(self, saved) -> None:
+        self.particles, ug, motion = saved
+        self.forms.Ug.x.array[:] = ug
+        self._restore_motion(motion)
+        self.step_index -= 1
+
     def _motion_state(self):
         return self.motion.angle if isinstance(self.motion, RigidRotation) else None
 
@@ -340,7 +349,7 @@ class MPMProblem:
         st.cells = np.unique(p.cell).astype(np.int32)
         st.slot = np.searchsorted(st.cells, p.cell) * 8 + p.child  # particle → active child
         st.forms = {name: sf.create(name, st.cells) for name in sf.compiled}
-        st.free = self._free_dofs(st.cells)
+        st.free = self._free_dofs(p)
         self._free_local = st.free
         st.is_free = PETSc.IS().createGeneral(
             (self._global_dof0 + st.free).astype(PETSc.IntType), comm=self.comm
@@ -455,11 +464,13 @@ class MPMProblem:
         self._assemble_tangent(st.K, st.forms)
 
     # ------------------------------------------------------------------ pieces of a step
-    def _free_dofs(self, active_cells: np.ndarray) -> np.ndarray:
+    def _free_dofs(self, p: ParticleSet) -> np.ndarray:
+        """Owned free DOFs: nodes of children holding particles (on any rank), unconstrained."""
         imap = self.V.dofmap.index_map
         marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
         marker.array[:] = 0
-        marker.array[self.V.dofmap.list[active_cells].ravel()] = 1
+        nodes = self.V.dofmap.list[p.cell[:, None], CHILD_NODES[p.child]]  # (n, 4)
+        marker.array[nodes.ravel()] = 1
         marker.scatter_reverse(dolfinx.la.InsertMode.add)
         active_nodes = marker.array[: imap.size_local] > 0
         active = np.repeat(active_nodes, 3)
@@ -552,6 +563,9 @@ class MPMProblem:
         Kff = K.createSubMatrix(is_free, is_free)
         if self._near_nullspace:
             Kff.setNearNullSpace(self._rigid_body_modes(Kff, self._free_local))
+        if self._operator_size not in (None, Kff.getSizes()):
+            self.ksp.reset()  # the active DOFs changed: PETSc cannot resize a used KSP
+        self._operator_size = Kff.getSizes()
         self.ksp.setOperators(Kff)
         b = Kff.createVecRight()
         b.array[:] = rhs
@@ -609,39 +623,39 @@ class MPMProblem:
         x_new = p.x + np.einsum("pa,pai->pi", N, du[self.V.dofmap.list[p.cell]])
         F_new = dFp @ p.F
 
-        if self.motion == "follow":
+        lost = np.zeros(len(p), dtype=bool)
+        frame = None
+        if self.motion == "follow":  # particles keep their cell and reference coordinates
             cells, xi = p.cell, p.xi
-            keep = np.ones(len(p), dtype=bool)
         else:
-            angle = None
+            X = x_new
             if isinstance(self.motion, RigidRotation):
                 angle = self.motion.angle + fraction * self.motion.angle_per_step
-                X = _to_frame(self.motion, angle, x_new)
-            else:
-                X = x_new
+                frame = RigidMotion(rotation_matrix(self.motion.axis, angle), self.motion.centre)
+                X = frame.to_mesh_frame(x_new)
             res = self.search.locate(X, p.cell)
+            self.search_statistics.append(res)
             cells, xi = res.cells, res.xi
-            keep = cells >= 0
-            nlost = self.comm.allreduce(int((~keep).sum()), op=MPI.SUM)
-            if nlost and self.on_lost == "raise":
-                raise _StepFailure(
-                    f"{nlost} particles left the mesh (global ids {p.gid[~keep][:10].tolist()}...)"
-                )
+            lost[res.lost] = True
+            nlost = self.comm.allreduce(int(lost.sum()), op=MPI.SUM)
+            if nlost and self.on_lost == "raise":  # before anything is committed
+                gids = np.concatenate(self.comm.allgather(p.gid[lost]))
+                raise LostParticlesError(np.sort(gids))
             if nlost:
                 warnings.warn(f"dropping {nlost} particles that left the mesh", stacklevel=3)
-                self.lost_gids.append(p.gid[~keep].copy())
-            if angle is not None:
+                self.lost_gids.append(p.gid[lost].copy())
+            if frame is not None:
                 self.motion.angle = angle
-
-        from fenicsx_mpm.subdivision import locate_child
 
         p.x, p.F = x_new, F_new
         p.be, p.tau, p.eps_p = update["be"], update["tau"], update["eps_p"]
         p.volume = np.linalg.det(F_new) * p.volume0
         p.cell, p.xi = np.asarray(cells, dtype=np.int32), np.asarray(xi)
-        p.child = np.where(keep, locate_child(p.xi) if len(p) else p.child, -1).astype(np.int32)
-        if not np.all(keep):
-            self.particles = p.take(keep)
+        inside = p.cell >= 0
+        p.child = np.full(len(p), -1, dtype=np.int32)
+        p.child[inside] = locate_child(p.xi[inside])
+        if np.any(lost):
+            p = self.particles = p.take(~lost)
 
         if self.motion == "follow":
             sf.Ug.x.array[:] += sf.du.x.array
@@ -652,14 +666,10 @@ class MPMProblem:
         self.last_increment = sf.du.x.array.copy()
         self.last_out_of_balance = r.copy()
         sf.du.x.array[:] = 0.0
-        self.particles = self._migrate(self.particles)
-
-    def _migrate(self, p: ParticleSet) -> ParticleSet:
-        if self.comm.size == 1:
-            return p
-        from fenicsx_mpm.migration import migrate_particles
-
-        return migrate_particles(self.msh, p)
+        if self.comm.size > 1:  # particles in ghost cells or beyond go to their owners
+            self.particles = migrate_particles(
+                self.msh, self.particles, motion=frame, on_lost=self.on_lost
+            )
 
 
 class _Step:

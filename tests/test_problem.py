@@ -27,7 +27,8 @@ from fenicsx_mpm.boundary import (
 from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
-from fenicsx_mpm.problem import MPMProblem
+from fenicsx_mpm.migration import LostParticlesError
+from fenicsx_mpm.problem import ConvergenceError, MPMProblem
 from fenicsx_mpm.subdivision import child_quadrature
 
 E, NU, RHO_Y = 1.0e3, 0.0, 400.0
@@ -346,3 +347,73 @@ def test_locking_thick_cylinder_against_lame(nu):
     assert err["Fbar"] < 0.05
     if nu > 0.49:
         assert err["F"] > 0.5  # F locks: far too stiff
+
+
+# --------------------------------------------------------------------------- bad input, failure
+def test_bad_input_is_refused_with_clear_errors():
+    msh = _box(1)
+    p = create_particles(msh, "child-centroid")
+    mat = HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y)
+    with pytest.raises(ValueError, match="formulation"):
+        MPMProblem(msh, p, mat, formulation="Q")
+    with pytest.raises(ValueError, match="mesh_motion"):
+        MPMProblem(msh, p, mat, mesh_motion="spin")
+    bad = p.copy()
+    bad.cell[:] = -1
+    with pytest.raises(ValueError, match="not in a cell"):
+        MPMProblem(msh, bad, mat)
+    with pytest.raises(ValueError, match="material ids"):
+        MPMProblem(msh, p, {7: mat})
+    hexes = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 1, 1, 1, dolfinx.mesh.CellType.hexahedron)
+    with pytest.raises(ValueError, match="tetrahedral"):
+        MPMProblem(hexes, p, mat)
+    with pytest.raises(ValueError, match=r"0\.5"):
+        HenckyVonMises(E=E, nu=0.5, rho_y=RHO_Y)
+
+
+def test_particles_leaving_the_mesh_raise_and_keep_the_last_state():
+    """Standard MPM (reset grid): pulling the top face out of the mesh loses particles."""
+    msh = _box(2)
+    p = create_particles(msh, "child-centroid")
+    prob = MPMProblem(msh, p, HenckyElastic(E=E, nu=0.0), mesh_motion="reset")
+    prob.set_bcs(_stretch_bcs(prob.V, msh, 0.05))
+    prob.solve_step()  # fine: the top particles stay inside the grid (y ≤ 2)
+    x_before = prob.particles.x.copy()
+    with pytest.raises(LostParticlesError) as err:
+        for _ in range(10):
+            prob.solve_step()
+            x_before = prob.particles.x.copy()
+    assert err.value.gids.size > 0
+    np.testing.assert_array_equal(prob.particles.x, x_before)  # last converged state kept
+    # Dropping instead: the particles beyond y = 2 go, the others stay.
+    prob.on_lost = "drop"
+    with pytest.warns(UserWarning, match="dropping"):
+        prob.solve_step()
+    total = msh.comm.allreduce(len(prob.particles), op=MPI.SUM)
+    assert 0 < total < msh.comm.allreduce(len(p), op=MPI.SUM)
+
+
+def test_non_converging_step_is_cut_then_reported():
+    msh = _box(1)
+    p = create_particles(msh, "child-centroid")
+    prob = MPMProblem(
+        msh,
+        p,
+        HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y),
+        mesh_motion="follow",
+        max_iterations=2,
+        max_cuts=1,
+    )
+    prob.set_bcs(_stretch_bcs(prob.V, msh, 0.8))
+    with pytest.raises(ConvergenceError) as err:
+        prob.solve_step()
+    assert err.value.step == 1
+    assert len(err.value.history) == 2  # the full step, then its first half, both failed
+    assert prob.step_index == 0
+    np.testing.assert_array_equal(prob.particles.F, np.broadcast_to(np.eye(3), p.F.shape))
+    # A large step that plain Newton cannot take is taken by cutting it.
+    prob.max_cuts = 6
+    result = prob.solve_step()
+    assert result.cuts > 0
+    lam = 1.4
+    np.testing.assert_allclose(prob.particles.F[:, 1, 1], lam, rtol=1e-9)
