@@ -417,3 +417,29 @@ def test_non_converging_step_is_cut_then_reported():
     assert result.cuts > 0
     lam = 1.4
     np.testing.assert_allclose(prob.particles.F[:, 1, 1], lam, rtol=1e-9)
+
+
+def test_iterative_solver_with_near_nullspace_matches_direct():
+    """GMRES + GAMG (rigid-body near-nullspace) reaches the direct solver's step."""
+    msh = _box(3, distort=0.1)
+    p = create_particles(msh, "degree-2")
+    mat = HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y)
+    steps = {}
+    for name, opts in {
+        "direct": None,
+        "iterative": {"ksp_type": "gmres", "pc_type": "gamg", "ksp_rtol": 1e-12, "ksp_max_it": 500},
+    }.items():
+        prob = MPMProblem(
+            msh,
+            p.copy(),
+            mat,
+            mesh_motion="follow",
+            petsc_options=opts,
+            petsc_options_prefix=f"mpm_{name}_",
+        )
+        prob.set_bcs(_stretch_bcs(prob.V, msh, 0.3))
+        result = prob.solve_step()
+        assert result.residuals[-1] < 1e-9
+        assert prob.ksp.getPC().getType() == ("lu" if opts is None else "gamg")
+        steps[name] = prob.particles.x
+    np.testing.assert_allclose(steps["iterative"], steps["direct"], atol=1e-9)
