@@ -16,6 +16,7 @@ from importlib.metadata import PackageNotFoundError, version
 # other order fails to load libmpi.
 from mpi4py import MPI  # noqa: F401  (import order matters)
 
+from fenicsx_mpm import meshes
 from fenicsx_mpm.boundary import (
     DisplacementBC,
     fixed,
@@ -75,6 +76,7 @@ __all__ = [
     "create_particles",
     "create_search",
     "fixed",
+    "meshes",
     "migrate_particles",
     "particle_rule",
     "prescribed",
