@@ -125,18 +125,22 @@ def child_barycentric(xi: np.ndarray) -> np.ndarray:
     return np.concatenate([1.0 - lam.sum(axis=2, keepdims=True), lam], axis=2)
 
 
-def locate_child(xi: np.ndarray) -> np.ndarray:
+def locate_child(xi: np.ndarray, *, tol: float = 1e-12) -> np.ndarray:
     """Index of the child holding each reference point.
 
-    A point on a face shared by two children goes to the child in which its
-    smallest barycentric coordinate is largest; exact ties go to the lower
-    child index, so the answer is deterministic.
+    A point on a face, edge or vertex shared by several children (within ``tol`` in
+    barycentric coordinates) goes to the lowest-numbered of them, so the answer does
+    not depend on round-off; elsewhere it is the child whose smallest barycentric
+    coordinate is largest.
 
     Args:
         xi: Reference coordinates in the parent, ``shape=(n, 3)``.
+        tol: Barycentric tolerance within which children count as tied.
 
     Returns:
         Child indices in ``0..7``, ``shape=(n,)``.
     """
     lam = child_barycentric(np.atleast_2d(np.asarray(xi, dtype=np.float64)))
-    return np.argmax(lam.min(axis=2), axis=1).astype(np.int32)
+    depth = lam.min(axis=2)  # (n, 8): > 0 strictly inside, ≈ 0 on the boundary
+    best = depth.max(axis=1, keepdims=True)
+    return np.argmax(depth >= best - tol, axis=1).astype(np.int32)

@@ -76,3 +76,20 @@ def test_iso_energy_with_custom_rule_equals_brute_force(n):
     default = dolfinx.fem.form(ufl.inner(ufl.grad(u), ufl.grad(u)) * ufl.dx)
     wrong = msh.comm.allreduce(dolfinx.fem.assemble_scalar(default), op=MPI.SUM)
     assert abs(wrong - expected) > 1e-6 * expected
+
+
+def test_locate_child_is_deterministic_on_shared_faces():
+    from fenicsx_mpm.subdivision import child_barycentric, locate_child
+
+    rng = np.random.default_rng(3)
+    xi = rng.dirichlet(np.ones(4), size=2000)[:, 1:]
+    children = locate_child(xi)
+    lam = child_barycentric(xi)[np.arange(xi.shape[0]), children]
+    assert np.all(lam >= -1e-12)  # the child returned contains the point
+    # Points on the octahedron's diagonal lie on faces of several inner children: the
+    # answer is the lowest of them, whatever the round-off.
+    centroid = np.full((1, 3), 0.25)
+    for eps in [0.0, 1e-15, -1e-15, 3e-14]:
+        assert locate_child(centroid + eps)[0] == locate_child(centroid)[0]
+    inside = np.flatnonzero(child_barycentric(centroid)[0].min(axis=1) > -1e-12)
+    assert locate_child(centroid)[0] == inside.min()
