@@ -443,3 +443,60 @@ def test_iterative_solver_with_near_nullspace_matches_direct():
         assert prob.ksp.getPC().getType() == ("lu" if opts is None else "gamg")
         steps[name] = prob.particles.x
     np.testing.assert_allclose(steps["iterative"], steps["direct"], atol=1e-9)
+
+
+def _gathered_reset_run(comm, formulation, steps=4):
+    """A standard-MPM (reset grid) shear run; returns (x0, x, τ) of all particles on rank 0.
+
+    The body [0, 2]³ sits in a larger mesh, so it can move sideways without leaving it.
+    """
+    msh = dolfinx.mesh.create_box(
+        comm, [[-1, 0, -1], [3, 2, 3]], [6, 3, 6], dolfinx.mesh.CellType.tetrahedron
+    )
+    body = np.array([[0, 0, 0], [2, 2, 2]])
+    # 6 points per parent (xg-3): every child holds particles, so no near-mechanism makes
+    # the F̄ solution ill-determined (with 4 per parent some children are empty).
+    p = create_particles(
+        msh, "xg-3", predicate=lambda x: np.all((x.T > body[0]) & (x.T < body[1]), axis=1)
+    )
+    x0 = dict(zip(p.gid.tolist(), p.x, strict=True))
+    mat = HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y)
+    prob = MPMProblem(msh, p, mat, mesh_motion="reset", formulation=formulation)
+    V = prob.V
+    prob.set_bcs(
+        [
+            fixed(V, _facets(msh, lambda x: np.isclose(x[1], 0.0)), name="base"),
+            prescribed_displacement(
+                V, _facets(msh, lambda x: np.isclose(x[1], 2.0)), [0.15, 0.0, 0.05], name="top"
+            ),
+        ]
+    )
+    gids0 = set(p.gid.tolist())
+    for _ in range(steps):
+        prob.solve_step()
+    q = prob.particles
+    moved_rank = comm.allreduce(int(set(q.gid.tolist()) != gids0), op=MPI.SUM)
+    data = comm.gather((p.gid, np.array(list(x0.values())), q.gid, q.x, q.tau), root=0)
+    if comm.rank != 0:
+        return None, moved_rank
+    start = {int(g): x for d in data for g, x in zip(d[0], d[1], strict=True)}
+    gid = np.concatenate([d[2] for d in data])
+    x = np.concatenate([d[3] for d in data])
+    tau = np.concatenate([d[4] for d in data])
+    xs = np.array([start[int(g)] for g in gid])
+    order = np.lexsort(np.round(xs, 9).T[::-1])
+    return (xs[order], x[order], tau[order]), moved_rank
+
+
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_parallel_run_equals_serial_run_with_migration(formulation):
+    """The same standard-MPM run on all ranks and on one rank gives the same particles."""
+    comm = MPI.COMM_WORLD
+    par, moved = _gathered_reset_run(comm, formulation)
+    if comm.size > 1:
+        assert moved > 0  # particles changed rank during the run
+    if comm.rank == 0:
+        ser, _ = _gathered_reset_run(MPI.COMM_SELF, formulation)
+        np.testing.assert_allclose(par[0], ser[0], atol=1e-12)
+        np.testing.assert_allclose(par[1], ser[1], atol=1e-9)
+        np.testing.assert_allclose(par[2], ser[2], atol=1e-7 * np.abs(ser[2]).max())
