@@ -28,6 +28,7 @@ from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
 from fenicsx_mpm.migration import LostParticlesError
+from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
 from fenicsx_mpm.subdivision import child_quadrature
 
@@ -500,3 +501,33 @@ def test_parallel_run_equals_serial_run_with_migration(formulation):
         np.testing.assert_allclose(par[0], ser[0], atol=1e-12)
         np.testing.assert_allclose(par[1], ser[1], atol=1e-9)
         np.testing.assert_allclose(par[2], ser[2], atol=1e-7 * np.abs(ser[2]).max())
+
+
+def test_rotating_mesh_carries_prestress_objectively():
+    """Grid and body rotate together by 30° per step (the vane's moving mesh): τ → R τ Rᵀ."""
+    msh = dolfinx.mesh.create_box(
+        MPI.COMM_WORLD, [[-1, -1, 0], [1, 1, 1]], [3, 3, 2], dolfinx.mesh.CellType.tetrahedron
+    )
+    p = create_particles(msh, "child-centroid")  # exact per child: the pre-stress balances
+    eps_e = np.array([[0.02, 0.01, 0.0], [0.01, -0.01, 0.005], [0.0, 0.005, 0.015]])
+    w, Q = np.linalg.eigh(2 * eps_e)
+    p.be[:] = Q @ np.diag(np.exp(w)) @ Q.T  # a homogeneous elastic pre-strain
+    mat = HenckyElastic(E=E, nu=0.3)
+    tau0 = mat.lmbda * np.trace(eps_e) * np.eye(3) + 2 * mat.mu * eps_e
+    angle, axis = np.pi / 6, (0.0, 0.0, 1.0)
+    motion = RigidRotation(axis=axis, centre=(0, 0, 0), angle_per_step=angle)
+    prob = MPMProblem(msh, p, mat, formulation="Fbar", mesh_motion=motion)
+    boundary = _facets(msh, lambda x: np.full(x.shape[1], True))
+    prob.set_bcs(
+        [prescribed_rotation(prob.V, boundary, axis=axis, centre=(0, 0, 0), angle_per_step=angle)]
+    )
+    x0 = prob.particles.x.copy()
+    for _ in range(3):
+        prob.solve_step()
+    R = rotation_matrix(axis, 3 * angle)
+    q = prob.particles
+    np.testing.assert_allclose(q.tau, np.broadcast_to(R @ tau0 @ R.T, q.tau.shape), atol=1e-9 * E)
+    order = np.argsort(q.gid)
+    np.testing.assert_allclose(q.x[order], x0[np.argsort(p.gid)] @ R.T, atol=1e-10)
+    np.testing.assert_allclose(prob.grid_nodes, prob._X_nodes @ R.T, atol=1e-12)
+    assert all(s.max_steps == 0 for s in prob.search_statistics)  # still in the same cells
