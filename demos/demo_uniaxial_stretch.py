@@ -179,7 +179,7 @@ def split_ties(msh: dolfinx.mesh.Mesh, p: ParticleSet, tol: float = 1e-12) -> Pa
     q.x = q.x + np.einsum("nij,nj->ni", jac, shift)
     if not np.array_equal(locate_child(q.xi), q.child):
         raise RuntimeError("split_ties: a nudged copy is not in its child")
-    offset = comm.exscan(len(q)) or 0
+    offset = msh.comm.exscan(len(q)) or 0
     q.gid = offset + np.arange(len(q), dtype=np.int64)
     return q
 
@@ -214,10 +214,10 @@ def occupancy(p: ParticleSet) -> list[int]:
 
 
 # %%
-def gather(a: np.ndarray) -> np.ndarray | None:
-    """Concatenate a per-particle array on rank 0 (``None`` elsewhere)."""
-    parts = comm.gather(np.asarray(a), root=0)
-    return np.concatenate(parts) if comm.rank == 0 else None
+def gather(c: MPI.Comm, a: np.ndarray) -> np.ndarray | None:
+    """Concatenate a per-particle array on rank 0 of ``c`` (``None`` elsewhere)."""
+    parts = c.gather(np.asarray(a), root=0)
+    return np.concatenate(parts) if c.rank == 0 else None
 
 
 def child_grid(prob: MPMProblem) -> np.ndarray | None:
@@ -225,11 +225,16 @@ def child_grid(prob: MPMProblem) -> np.ndarray | None:
     ncells = prob.msh.topology.index_map(3).size_local
     nodes = prob.V.dofmap.list[:ncells][:, CHILD_NODES].reshape(-1, 4)
     x = prob.grid_nodes[nodes]
-    return gather(x.reshape(-1, 12))
+    return gather(prob.comm, x.reshape(-1, 12))
 
 
 def run(
-    formulation: str, rule: str, *, write: bool = False, progress: bool = False
+    formulation: str,
+    rule: str,
+    *,
+    comm: MPI.Comm = comm,
+    write: bool = False,
+    progress: bool = False,
 ) -> tuple[dict, dict]:
     """Stretch the cube; per-step statistics of τ₂₂ and (for plots) snapshots on rank 0."""
     msh = create_five_tet_cube(comm, edge=args.edge)
@@ -250,7 +255,11 @@ def run(
         ]
     )
     snapshots = {
-        "start": (child_grid(prob), gather(prob.particles.x), gather(np.zeros(len(particles))))
+        "start": (
+            child_grid(prob),
+            gather(comm, prob.particles.x),
+            gather(comm, np.zeros(len(particles))),
+        )
     }
     u = dolfinx.fem.Function(V, name="u")
     pw = mw = None
@@ -264,8 +273,8 @@ def run(
 
     def record(result):
         p = prob.particles
-        tau22 = gather(p.tau[:, 1, 1])
-        v0 = gather(p.volume0)
+        tau22 = gather(comm, p.tau[:, 1, 1])
+        v0 = gather(comm, p.volume0)
         if pw is not None:
             pw.write(float(result.step), p, extra={"tau22": p.tau[:, 1, 1]})
             u.x.array[:] = prob.forms.Ug.x.array
@@ -300,8 +309,8 @@ def run(
             print(f"{formulation}/{rule}: {err}")
     snapshots["end"] = (
         child_grid(prob),
-        gather(prob.particles.x),
-        gather(prob.particles.tau[:, 1, 1]),
+        gather(comm, prob.particles.x),
+        gather(comm, prob.particles.tau[:, 1, 1]),
     )
     for w in (pw, mw):
         if w is not None:
@@ -328,7 +337,10 @@ def run(
 # ## The runs
 #
 # Both formulations with the main rule (with XDMF output and a progress bar),
-# then the comparison of rules without output.
+# then the comparison of rules without output. The comparison runs on rank 0
+# alone (``MPI.COMM_SELF``): five cells need no parallelism, and some of these
+# rules invert children during Newton, a failure that the solver does not yet
+# agree on across ranks.
 
 # %%
 t0 = time.perf_counter()
@@ -339,18 +351,17 @@ for form in formulations:
 
 comparison = {}
 for rule in [r.strip() for r in args.compare.split(",") if r.strip()]:
-    if rule == args.rule:
+    if rule == args.rule or comm.rank != 0:
         continue
     comparison[rule] = {}
     for form in formulations:
-        stats, _ = run(form, rule)
-        if comm.rank == 0:
-            comparison[rule][form] = {
-                "max_rel_error_mean": stats["max_rel_error_mean"],
-                "max_spread": max(stats["spread"]) if stats["spread"] else None,
-                "final_mean": stats["steps"][-1]["tau22_mean"] if stats["steps"] else None,
-                "converged_steps": stats["converged_steps"],
-            }
+        stats, _ = run(form, rule, comm=MPI.COMM_SELF)
+        comparison[rule][form] = {
+            "max_rel_error_mean": stats["max_rel_error_mean"],
+            "max_spread": max(stats["spread"]) if stats["spread"] else None,
+            "final_mean": stats["steps"][-1]["tau22_mean"] if stats["steps"] else None,
+            "converged_steps": stats["converged_steps"],
+        }
 elapsed = time.perf_counter() - t0
 
 # %% [markdown]
