@@ -396,11 +396,12 @@ def soil_section(prob: MPMProblem, formulation: str) -> str | None:
 # ## Run both formulations, plot, summarise
 
 # %%
-t_start = time.perf_counter()
-records = {f: run(f) for f in formulations}
-total_time = time.perf_counter() - t_start
 
-if rank0:
+
+def report(records: dict, total_time: float) -> None:
+    """Write summary.json and torque.png on rank 0 (called after each formulation)."""
+    if not rank0:
+        return
     nsteps = max(len(r["torque"]) for r in records.values())
     rotation = [0.0, *np.cumsum(increments)[: nsteps - 1].tolist()]
     centres = 0.5 * (PROFILE_EDGES[1:] + PROFILE_EDGES[:-1]) / R_V
@@ -489,3 +490,10 @@ if rank0:
         fig.savefig(args.out / "torque.png", dpi=130)
     except ImportError:
         print("matplotlib missing: no torque.png", flush=True)
+
+
+t_start = time.perf_counter()
+records = {}
+for formulation in formulations:
+    records[formulation] = run(formulation)
+    report(records, time.perf_counter() - t_start)
