@@ -296,6 +296,24 @@ small = study(args.small_load, write=False)[0] if args.small_load > 0 else None
 elapsed = time.perf_counter() - t0
 
 # %% [markdown]
+# ## What the numbers say (defaults, measured)
+#
+# Small load (no particle leaves its child): e = 0.110, 0.047, 0.025 for
+# N = 2, 4, 8 with F (0.107, 0.042, 0.023 with F̄), rate 1.07 (1.12); with N = 16
+# (``--paper``) 0.0136, rate 1.00 (1.02): first order, as expected of a
+# piecewise-constant stress. Large load (0.3): 32 %, 65 % and 85 % of the
+# particles end in another parent, the top layer moves by −0.118, −0.122 and
+# −0.127 l₀ (exact top: −0.1174 l₀), and the error *grows* under refinement,
+# e = 0.125, 0.166, 0.196
+# (0.111, 0.141, 0.157 with F̄): the cell-crossing error of standard MPM with
+# linear basis functions. A particle's stress comes from the gradient of the
+# child it sits in, and once particles have crossed, a child holds a volume of
+# particles unrelated to its own volume; the resulting error in the internal
+# force does not shrink with h (it grows, as the particles cross more cells).
+# Smoother bases (GIMP, B-splines) or a grid that follows the body are the
+# usual remedies. F̄ lowers the error by 10–20 % but does not change the trend.
+
+# %% [markdown]
 # ## Summary and plots
 
 # %%

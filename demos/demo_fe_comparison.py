@@ -257,6 +257,19 @@ for name, particles in cases.items():
 elapsed = time.perf_counter() - t0
 
 # %% [markdown]
+# ## What the numbers say (defaults, measured)
+#
+# Child centroids: 1.6e-13 from FE (the same serially and on 2 ranks). The
+# other rules: 3.8e-2 (``paper11``: the tie-break leaves one inner child of each
+# parent empty and gives another 5/11 of the parent), 9.4e-3 (``degree-2``:
+# only the 4 corner children hold points, the inner octahedron has no
+# stiffness of its own), 5.9e-3 (``xg-3``), 5.0e-3 (``degree-6``: all children
+# filled, with 1.24 and 0.76 times their volume). Centroid particles moved by
+# 5 % and 20 % of a cell: 7.3e-4 and 3.6e-3 — small moves, small errors, but
+# never round-off. On the 16 × 4 × 4 mesh (``--paper``) the rule errors roughly
+# halve: they are quadrature errors of the stiffness, which shrink with h.
+
+# %% [markdown]
 # ## Output
 #
 # The displacements on the mesh of children (the iso space is written exactly),

@@ -399,6 +399,40 @@ if comm.rank == 0 and len(formulations) == 2:
     }
 
 # %% [markdown]
+# ## What the numbers say (defaults, measured)
+#
+# * ``child-centroid``, ``paper11-split`` and ``degree-6``: every particle on the
+#   analytical curve to ~2e-10 (the Newton tolerance), for F and F̄, through all
+#   steps; the homogeneous state is a discrete equilibrium.
+# * ``paper11``: the tie-break puts the 11 points in the children as
+#   1, 1, 1, 1 (corners), 5, 1, 1, 0 (inner), so the inner children carry
+#   5/11, 1/11, 1/11 and 0 of the parent's volume instead of 1/8 each. The
+#   field is inhomogeneous from step 1 (mean τ₂₂ 165 against 182 with F, 9 %
+#   low). After yield the inhomogeneity grows into a localised band (the
+#   softening described above): some children stretch far more than the
+#   average, others unload (at step 20, J between 0.61 and 12.0 with F and
+#   between 0.91 and 1.82 with F̄, against 1.63 homogeneous), and the mean
+#   of τ₂₂ settles about 42 % (F) and 62–65 % (F̄) below τ_y. Newton still
+#   converges (4–6 solves per step, no cuts) as far as it was run (60 steps).
+# * The paper's claim: F̄'s spread is smaller than F's at every plastic step
+#   (e.g. 591 against 908 at step 10) — holds; "the mean agrees with the
+#   analytical solution" (within 1 %) — does not hold for either formulation,
+#   and F̄'s mean is further off than F's. The volume-weighted mean
+#   (``tau22_weighted``) equals the reaction force times the current height
+#   over the initial volume to round-off, so the low mean is the structure's
+#   true (softened) response, not an averaging artefact.
+# * Other rules with unequal child shares (``xg-3``, ``xg-4``) behave like
+#   ``paper11``. So the scatter is decided by how the particle volumes fall
+#   into the children — for ``paper11`` by a tie-break on child boundaries —
+#   not by the number of particles; the paper's positions with their ties
+#   shared out (``paper11-split``) are exact. Numerical experiments with
+#   weights on the child centroids show that the homogeneous state is exact
+#   when the 4 corner children carry equal volumes and each pair of opposite
+#   inner children (the two sharing only the cut diagonal) carry equal volumes,
+#   which ``paper11`` (5 and 1, 1 and 0) violates; ``degree-6``
+#   (corners 1.24, inner children 0.76 times their own volume) is an example.
+
+# %% [markdown]
 # ## Summary and Fig. 4
 #
 # Fig. 4 of the paper: for each formulation the range (light), the quartiles
@@ -514,7 +548,7 @@ if comm.rank == 0:
                 cmap="viridis",
             )
             plotter.add_text(title, font_size=10)
-            plotter.view_isometric()
+            plotter.view_vector((1.0, 0.5, 1.6), viewup=(0.0, 1.0, 0.0))
             plotter.reset_camera()
         plotter.screenshot(args.out / "mesh_particles.png")
         plotter.close()
