@@ -97,8 +97,8 @@ parser.add_argument("--out", type=Path, default=Path("out/column_self_weight"))
 args = parser.parse_args()
 if args.paper:
     args.refinements = [2, 4, 8, 16]
-if args.steps < 1 or min(args.refinements) < 1:
-    parser.error("--steps and --refinements must be ≥ 1")
+if args.steps < 1 or min(args.refinements) < 1 or len(set(args.refinements)) < 2:
+    parser.error("--steps must be ≥ 1 and --refinements needs two or more distinct N ≥ 1")
 
 comm = MPI.COMM_WORLD
 args.out.mkdir(parents=True, exist_ok=True)
