@@ -55,8 +55,6 @@ from pathlib import Path
 from mpi4py import MPI
 
 import numpy as np
-from scipy.integrate import quad
-from scipy.optimize import brentq
 
 import dolfinx
 
@@ -125,16 +123,22 @@ def sigma_exact(Y: np.ndarray, g: float) -> np.ndarray:
     return -args.rho * g * (l0 - Y)
 
 
-def stretch_exact(Y: float, g: float) -> float:
-    s = float(sigma_exact(np.array(Y), g))
-    if s == 0.0:
-        return 1.0
-    return brentq(lambda lam: args.E * np.log(lam) - lam * s, 1.0 / np.e, 1.0)
+def stretch_exact(Y: np.ndarray, g: float) -> np.ndarray:
+    """λ(Y) from E ln λ = λ σ(Y) by Newton from λ = 1 (f concave and increasing, so the
+    iterates step once below the root and then rise to it), ``shape`` of ``Y``."""
+    s = sigma_exact(np.asarray(Y, dtype=np.float64), g)
+    lam = np.ones_like(s)
+    for _ in range(60):
+        f, df = args.E * np.log(lam) - lam * s, args.E / lam - s
+        lam = np.maximum(lam - f / df, 1e-3)
+    return lam
 
 
 def top_exact(g: float) -> float:
-    """Displacement of the column's top, ∫₀^l₀ (λ − 1) dY."""
-    return quad(lambda Y: stretch_exact(Y, g) - 1.0, 0.0, l0)[0]
+    """Displacement of the column's top, ∫₀^l₀ (λ − 1) dY (Gauss–Legendre, 64 points)."""
+    t, wt = np.polynomial.legendre.leggauss(64)
+    Y = 0.5 * l0 * (t + 1.0)
+    return float(0.5 * l0 * wt @ (stretch_exact(Y, g) - 1.0))
 
 
 if not 0.0 < args.load < 1.0 / np.e or not 0.0 <= args.small_load < 1.0 / np.e:
