@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(PY) demos/demo_smoke.py --out $(OUT)/smoke
+	$(PY) demos/demo_uniaxial_stretch.py --out $(OUT)/uniaxial_stretch
 
 test: test-serial test-mpi
 

@@ -364,6 +364,7 @@ class MPMProblem:
         np.add.at(st.weight, st.slot, p.volume)  # particle volume held by each active child
         self._set_quadrature(sf.w, st.cells, st.weight[:, None] / st.vol_child)
         st.K = dolfinx.fem.petsc.create_matrix(st.forms["tangent"])
+        st.Kff = None
         return st
 
     def _evaluate(self, st: "_Step", *, tangent: bool) -> None:
@@ -372,7 +373,8 @@ class MPMProblem:
         nact = st.cells.size
         dF = sf.dF_expr.eval(self.msh, st.cells).reshape(nact * 8, 3, 3)
         dJ = np.linalg.det(dF)
-        if not np.all(np.isfinite(dJ)) or np.any(dJ[st.weight > 0] <= 0.0):
+        inverted = not np.all(np.isfinite(dJ)) or np.any(dJ[st.weight > 0] <= 0.0)
+        if self.comm.allreduce(bool(inverted), op=MPI.LOR):  # every rank cuts the step
             raise _StepFailure("a child with particles was inverted (det ΔF ≤ 0)")
         if sf.fbar:
             w = st.weight.reshape(nact, 8)
@@ -381,7 +383,8 @@ class MPMProblem:
             dF = np.cbrt(np.repeat(Jbar, 8) / dJ)[:, None, None] * dF
         st.dFp = dF[st.slot]
         st.update = self._constitutive_update(st.dFp, p)
-        if not np.all(np.isfinite(st.update["tau"])):
+        finite = bool(np.all(np.isfinite(st.update["tau"])))
+        if not self.comm.allreduce(finite, op=MPI.LAND):
             raise _StepFailure("the constitutive update returned non-finite stresses")
         S = np.zeros((nact * 8, 9))
         np.add.at(S, st.slot, p.volume0[:, None] * st.update["tau"].reshape(-1, 9))
@@ -445,7 +448,7 @@ class MPMProblem:
                     du[:] = st.du_bc
                 else:
                     rhs = -st.r[st.free]
-                du[st.free] += self._solve(st.K, st.is_free, rhs)
+                du[st.free] += self._solve(st, rhs)
                 history.solves += 1
                 self.forms.du.x.scatter_forward()
         except _StepFailure as err:
@@ -453,6 +456,8 @@ class MPMProblem:
             raise
         finally:
             st.K.destroy()
+            if st.Kff is not None:
+                st.Kff.destroy()
         self._commit(fraction, st.update, st.dFp, st.r, out)
 
     def _tangent_only(self, st: "_Step") -> None:
@@ -559,25 +564,32 @@ class MPMProblem:
         y.destroy()
         return out
 
-    def _solve(self, K: PETSc.Mat, is_free: PETSc.IS, rhs: np.ndarray) -> np.ndarray:
-        Kff = K.createSubMatrix(is_free, is_free)
-        if self._near_nullspace:
-            Kff.setNearNullSpace(self._rigid_body_modes(Kff, self._free_local))
-        if self._operator_size not in (None, Kff.getSizes()):
-            self.ksp.reset()  # the active DOFs changed: PETSc cannot resize a used KSP
-        self._operator_size = Kff.getSizes()
-        self.ksp.setOperators(Kff)
-        b = Kff.createVecRight()
+    def _solve(self, st: "_Step", rhs: np.ndarray) -> np.ndarray:
+        """Solve on the free DOFs.
+
+        Within a step the sub-matrix is refilled in place, so the factorisation keeps
+        its symbolic analysis (same pattern) between Newton iterations.
+        """
+        if st.Kff is None:
+            st.Kff = st.K.createSubMatrix(st.is_free, st.is_free)
+            if self._near_nullspace:
+                st.Kff.setNearNullSpace(self._rigid_body_modes(st.Kff, st.free))
+            if self._operator_size not in (None, st.Kff.getSizes()):
+                self.ksp.reset()  # the active DOFs changed: PETSc cannot resize a used KSP
+            self._operator_size = st.Kff.getSizes()
+        else:
+            st.K.createSubMatrix(st.is_free, st.is_free, submat=st.Kff)
+        self.ksp.setOperators(st.Kff)
+        b = st.Kff.createVecRight()
         b.array[:] = rhs
-        x = Kff.createVecLeft()
+        x = st.Kff.createVecLeft()
         self.ksp.solve(b, x)
         reason = self.ksp.getConvergedReason()
-        if reason < 0:
-            Kff.destroy()
-            raise _StepFailure(f"linear solver failed (PETSc reason {reason})")
         out = x.array.copy()
-        for o in (Kff, b, x):
-            o.destroy()
+        b.destroy()
+        x.destroy()
+        if reason < 0:
+            raise _StepFailure(f"linear solver failed (PETSc reason {reason})")
         return out
 
     def _rigid_body_modes(self, Kff: PETSc.Mat, free_local: np.ndarray) -> PETSc.NullSpace:
@@ -651,9 +663,10 @@ class MPMProblem:
         p.be, p.tau, p.eps_p = update["be"], update["tau"], update["eps_p"]
         p.volume = np.linalg.det(F_new) * p.volume0
         p.cell, p.xi = np.asarray(cells, dtype=np.int32), np.asarray(xi)
-        inside = p.cell >= 0
-        p.child = np.full(len(p), -1, dtype=np.int32)
-        p.child[inside] = locate_child(p.xi[inside])
+        if self.motion != "follow":  # a grid that follows the body keeps every child
+            inside = p.cell >= 0
+            p.child = np.full(len(p), -1, dtype=np.int32)
+            p.child[inside] = locate_child(p.xi[inside])
         if np.any(lost):
             p = self.particles = p.take(~lost)
 
@@ -685,6 +698,7 @@ class _Step:
     vol_child: np.ndarray
     weight: np.ndarray
     K: PETSc.Mat
+    Kff: PETSc.Mat | None
     dFp: np.ndarray
     update: dict
     b: np.ndarray
