@@ -391,13 +391,22 @@ class MeshWriter:
         values = u.x.array.real.reshape(-1, bs)[self._node_map(V)]
         return values.reshape((-1, *shape)) if shape else values[:, 0]
 
-    def write(self, t: float, functions: Iterable[dolfinx.fem.Function]) -> None:
+    def write(
+        self,
+        t: float,
+        functions: Iterable[dolfinx.fem.Function],
+        *,
+        displacement: dolfinx.fem.Function | None = None,
+    ) -> None:
         """Append the functions at time ``t`` (collective).
 
         Args:
             t: Time (or load factor) of the step; must increase from step to step.
             functions: Functions on the writer's mesh, each with a distinct ``name``, of
                 scalar, ``(3,)`` or ``(3, 3)`` value shape.
+            displacement: With ``moving=True``, a vector function moving the nodes from
+                the mesh's geometry to their position at this step (e.g. the problem's grid
+                displacement ``prob.forms.Ug``: the analysis never moves DOLFINx's geometry).
 
         Raises:
             ValueError: If ``t`` does not increase, a function lives on another mesh, two
@@ -431,8 +440,13 @@ class MeshWriter:
 
         step = len(series.times)
         data: dict[str, np.ndarray] = {}
+        if displacement is not None and not self.moving:
+            raise ValueError("MeshWriter: a displacement needs moving=True")
         if self._geometry_item is None or self.moving:
-            data["geometry"] = self._S.tabulate_dof_coordinates()[: self._num_nodes]
+            x = self._S.tabulate_dof_coordinates()[: self._num_nodes]
+            if displacement is not None:
+                x = x + self._nodal_values(displacement)
+            data["geometry"] = x
         if self._topology_item is None:
             data["topology"] = self._topology
         items = series.write_heavy(f"/Step{step}", {**data, **nodal, **cell})

@@ -216,3 +216,28 @@ def test_mesh_writer_errors(mpi_tmp_path, unit_cube):
         writer.write(0.0, [f])
     with pytest.raises(ValueError, match="names must differ"):
         writer.write(0.0, [g, h])
+
+
+def test_mesh_writer_moves_nodes_by_a_displacement(mpi_tmp_path):
+    pyvista = pytest.importorskip("pyvista")
+    from fenicsx_mpm.forms import iso_element
+
+    msh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 2, 2, 2, dolfinx.mesh.CellType.tetrahedron)
+    V = dolfinx.fem.functionspace(msh, iso_element())
+    u = dolfinx.fem.Function(V, name="u")
+    u.interpolate(lambda x: np.vstack([0.1 * x[1], 0.2 * x[0] * x[2], 0 * x[0]]))
+    path = mpi_tmp_path / "moving.xdmf"
+    with MeshWriter(path, msh, moving=True) as w:
+        w.write(0.0, [u])
+        w.write(1.0, [u], displacement=u)
+    with pytest.raises(ValueError, match="moving"):
+        MeshWriter(mpi_tmp_path / "fixed.xdmf", msh).write(0.0, [u], displacement=u)
+    if MPI.COMM_WORLD.rank == 0:
+        ET.parse(path)
+        reader = pyvista.get_reader(str(path))
+        reader.set_active_time_value(reader.time_values[-1])
+        grid = reader.read()
+        grid = grid[0] if hasattr(grid, "n_blocks") else grid
+        X = grid.points - grid.point_data["u"]  # the original node positions
+        expected = np.stack([0.1 * X[:, 1], 0.2 * X[:, 0] * X[:, 2], 0 * X[:, 0]], axis=1)
+        np.testing.assert_allclose(grid.point_data["u"], expected, atol=1e-12)
