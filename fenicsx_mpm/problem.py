@@ -448,9 +448,8 @@ class MPMProblem:
                     du[:] = st.du_bc
                 else:
                     rhs = -st.r[st.free]
-                du[st.free] += self._solve(st, rhs)
+                self._update_increment(st, self._solve(st, rhs))
                 history.solves += 1
-                self.forms.du.x.scatter_forward()
         except _StepFailure as err:
             history.reason = str(err)
             raise
@@ -459,6 +458,27 @@ class MPMProblem:
             if st.Kff is not None:
                 st.Kff.destroy()
         self._commit(fraction, st.update, st.dFp, st.r, out)
+
+    def _update_increment(self, st: "_Step", delta: np.ndarray, max_halvings: int = 8) -> None:
+        """Add a Newton correction, halving it while it would invert a child with particles.
+
+        Near a limit load the plastic tangent is soft, and a full correction can fold a
+        thin child inside out although the converged state is far from that; backtracking
+        keeps the iterate admissible instead of failing the whole step.
+        """
+        du = self.forms.du.x.array
+        held = st.weight > 0
+        alpha = 1.0
+        du[st.free] += delta
+        for _ in range(max_halvings):
+            self.forms.du.x.scatter_forward()
+            dF = self.forms.dF_expr.eval(self.msh, st.cells).reshape(-1, 3, 3)
+            bad = bool(np.any(np.linalg.det(dF[held]) <= 0.0))
+            if not self.comm.allreduce(bad, op=MPI.LOR):
+                return
+            alpha *= 0.5
+            du[st.free] -= alpha * delta
+        self.forms.du.x.scatter_forward()  # still inverted: the evaluation fails the attempt
 
     def _tangent_only(self, st: "_Step") -> None:
         """Assemble the tangent from the constitutive update already stored on ``st``."""
