@@ -159,9 +159,9 @@ stretch_yield = float(np.exp(tau_y / args.E))
 def split_ties(msh: dolfinx.mesh.Mesh, p: ParticleSet, tol: float = 1e-12) -> ParticleSet:
     """Split every particle lying in several children into equal copies, one per child.
 
-    Each copy is moved into its child by 1e-8 of the way to the child's centroid, so the
-    solver, which derives a particle's child from its reference coordinates after every
-    step, keeps it there.
+    Each copy is moved into its child by 1e-8 of the way to the child's centroid, so that a
+    child derived again from the reference coordinates (after a search, with a grid that
+    resets) is the copy's own; a grid that follows the body keeps the children anyway.
     """
     inside = child_barycentric(p.xi).min(axis=2) >= -tol  # (n, 8)
     counts = inside.sum(axis=1)
