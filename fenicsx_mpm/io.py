@@ -23,6 +23,7 @@ representation.
 import os
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
+from typing import Self
 from xml.etree import ElementTree as ET
 
 from mpi4py import MPI
@@ -190,7 +191,23 @@ def _attribute(name: str, item: ET.Element, shape: tuple[int, ...], center: str)
     return attr
 
 
-class ParticleWriter:
+class _SeriesWriter:
+    """Closing and context management shared by the writers of a ``_Series``."""
+
+    _series: "_Series"
+
+    def close(self) -> None:
+        """Finish the series (the file is already complete after each write)."""
+        self._series.closed = True
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ParticleWriter(_SeriesWriter):
     """A time series of particle point clouds: XDMF (Polyvertex) with HDF5 heavy data.
 
     Every rank writes the particles it owns; in the file they follow in rank order (use the
@@ -295,23 +312,13 @@ class ParticleWriter:
             grid.append(_attribute(name, item, shapes[name], "Node"))
         series.add_grid(t, grid)
 
-    def close(self) -> None:
-        """Finish the series (the file is already complete after each write)."""
-        self._series.closed = True
-
-    def __enter__(self) -> "ParticleWriter":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
 
 def _is_dg0(V: dolfinx.fem.FunctionSpace) -> bool:
     element = V.element.basix_element
     return element.discontinuous and element.degree == 0
 
 
-class MeshWriter:
+class MeshWriter(_SeriesWriter):
     """Fields on the mesh of children as an XDMF time series (HDF5 heavy data).
 
     The grid is the mesh of the 8 linear children of every parent cell; its nodes are the
@@ -466,16 +473,6 @@ class MeshWriter:
         for name in cell:
             grid.append(_attribute(name, items[name], cell[name].shape[1:], "Cell"))
         series.add_grid(t, grid)
-
-    def close(self) -> None:
-        """Finish the series (the file is already complete after each write)."""
-        self._series.closed = True
-
-    def __enter__(self) -> "MeshWriter":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def _copy(item: ET.Element) -> ET.Element:
