@@ -531,3 +531,31 @@ def test_rotating_mesh_carries_prestress_objectively():
     np.testing.assert_allclose(q.x[order], x0[np.argsort(p.gid)] @ R.T, atol=1e-10)
     np.testing.assert_allclose(prob.grid_nodes, prob._X_nodes @ R.T, atol=1e-12)
     assert all(s.max_steps == 0 for s in prob.search_statistics)  # still in the same cells
+
+
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_nearly_empty_child_acts_as_an_empty_one(formulation):
+    """A child holding 1e-10 of its volume changes nothing: same as leaving it empty."""
+    msh = _box(2, distort=0.1)
+    p = create_particles(msh, "child-centroid")
+    k = np.flatnonzero(p.child == 5)[:3]  # inner children of the first few parents
+    tiny = p.copy()
+    for name in ("volume0", "volume", "mass"):
+        getattr(tiny, name)[k] *= 1e-10
+    empty = p.take(np.setdiff1d(np.arange(len(p)), k))
+    taus = []
+    for q in (tiny, empty):
+        prob = MPMProblem(
+            msh,
+            q,
+            HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y),
+            formulation=formulation,
+            mesh_motion="follow",
+        )
+        prob.set_bcs(_stretch_bcs(prob.V, msh, 0.5))
+        for _ in range(3):  # into the plastic range
+            result = prob.solve_step()
+            assert result.residuals[-1] < 1e-9
+        keep = ~np.isin(prob.particles.gid, p.gid[k])
+        taus.append(prob.particles.tau[keep][np.argsort(prob.particles.gid[keep])])
+    np.testing.assert_allclose(taus[0], taus[1], atol=1e-6 * TAU_Y)
