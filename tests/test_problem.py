@@ -538,12 +538,15 @@ def test_nearly_empty_child_acts_as_an_empty_one(formulation):
     """A child holding 1e-10 of its volume changes nothing: same as leaving it empty."""
     msh = _box(2, distort=0.1)
     p = create_particles(msh, "child-centroid")
-    k = np.flatnonzero(p.child == 5)[:3]  # inner children of the first few parents
+    # An inner child of each parent in one corner region, chosen by position: the same
+    # particles whatever the partition.
+    k = np.flatnonzero((p.child == 5) & np.all(p.x < 0.8, axis=1))
+    assert msh.comm.allreduce(k.size, op=MPI.SUM) > 0
     tiny = p.copy()
     for name in ("volume0", "volume", "mass"):
         getattr(tiny, name)[k] *= 1e-10
     empty = p.take(np.setdiff1d(np.arange(len(p)), k))
-    taus = []
+    taus, paths = [], []
     for q in (tiny, empty):
         prob = MPMProblem(
             msh,
@@ -552,10 +555,16 @@ def test_nearly_empty_child_acts_as_an_empty_one(formulation):
             formulation=formulation,
             mesh_motion="follow",
         )
-        prob.set_bcs(_stretch_bcs(prob.V, msh, 0.5))
-        for _ in range(3):  # into the plastic range
+        # Compression: stable after yield (tension at finite strain softens and localises
+        # from any imperfection, which would test the bifurcation, not the weights).
+        prob.set_bcs(_stretch_bcs(prob.V, msh, -0.1))
+        fractions = []
+        for _ in range(9):  # yield at λ = 0.613; λ = 0.55 at the end
             result = prob.solve_step()
             assert result.residuals[-1] < 1e-9
+            fractions += [a.fraction for a in result.attempts if a.converged]
+        paths.append(fractions)
         keep = ~np.isin(prob.particles.gid, p.gid[k])
         taus.append(prob.particles.tau[keep][np.argsort(prob.particles.gid[keep])])
+    assert paths[0] == paths[1]  # plasticity is path dependent: the same (cut) increments
     np.testing.assert_allclose(taus[0], taus[1], atol=1e-6 * TAU_Y)
