@@ -90,7 +90,7 @@ from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import create_five_tet_cube, cube_boundary_facets
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
-from fenicsx_mpm.subdivision import CHILD_NODES, child_barycentric, child_quadrature, locate_child
+from fenicsx_mpm.subdivision import CHILD_NODES
 
 # %%
 parser = argparse.ArgumentParser(
@@ -148,46 +148,16 @@ stretch_yield = float(np.exp(tau_y / args.E))
 # %% [markdown]
 # ## Particles
 #
-# ``create_particles`` places the points of a rule in every parent. For
-# ``paper11-split`` the tied points are split: ``child_barycentric`` gives the
-# barycentric coordinates of a point in each of the 8 children, and a point
-# whose coordinates are all ≥ −1e-12 in several children becomes one copy per
-# child, each with an equal share of the volume and mass.
+# ``create_particles`` places the points of a rule in every parent. The suffix
+# ``-split`` (``paper11-split``) shares every point that lies on a face or edge
+# shared by children between them (``fenicsx_mpm.generation.split_ties``): a
+# point in k children becomes k points with 1/k of its volume and mass, each
+# moved 1e-8 of the way into its own child so that its child is unambiguous.
 
 
 # %%
-def split_ties(msh: dolfinx.mesh.Mesh, p: ParticleSet, tol: float = 1e-12) -> ParticleSet:
-    """Split every particle lying in several children into equal copies, one per child.
-
-    Each copy is moved into its child by 1e-8 of the way to the child's centroid, so that a
-    child derived again from the reference coordinates (after a search, with a grid that
-    resets) is the copy's own; a grid that follows the body keeps the children anyway.
-    """
-    inside = child_barycentric(p.xi).min(axis=2) >= -tol  # (n, 8)
-    counts = inside.sum(axis=1)
-    rows, children = np.nonzero(inside)  # row-major: copies of a particle are contiguous
-    q = p.take(rows)
-    q.child = children.astype(np.int32)
-    share = 1.0 / counts[rows]
-    q.volume0 = q.volume0 * share
-    q.volume = q.volume * share
-    q.mass = q.mass * share
-    shift = 1e-8 * (child_quadrature()[0][q.child] - q.xi)
-    nodes = msh.geometry.x[msh.geometry.dofmaps[0][q.cell]]  # (n, 4, 3)
-    jac = np.transpose(nodes[:, 1:] - nodes[:, :1], (0, 2, 1))
-    q.xi = q.xi + shift
-    q.x = q.x + np.einsum("nij,nj->ni", jac, shift)
-    if not np.array_equal(locate_child(q.xi), q.child):
-        raise RuntimeError("split_ties: a nudged copy is not in its child")
-    offset = msh.comm.exscan(len(q)) or 0
-    q.gid = offset + np.arange(len(q), dtype=np.int64)
-    return q
-
-
 def make_particles(msh: dolfinx.mesh.Mesh, rule: str) -> ParticleSet:
-    """Particles of a named rule (the rules of ``create_particles`` and ``paper11-split``)."""
-    if rule == "paper11-split":
-        return split_ties(msh, create_particles(msh, "paper11"))
+    """Particles of a named rule (any rule of ``create_particles``, ``-split`` included)."""
     return create_particles(msh, rule)
 
 

@@ -38,11 +38,50 @@ import basix
 import dolfinx
 
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.subdivision import child_quadrature, locate_child
+from fenicsx_mpm.subdivision import child_barycentric, child_quadrature, locate_child
 
-__all__ = ["RULE_NAMES", "create_particles", "paper11_rule", "particle_rule"]
+__all__ = ["RULE_NAMES", "create_particles", "paper11_rule", "particle_rule", "split_ties"]
 
-RULE_NAMES: tuple[str, ...] = ("degree-N", "xg-N", "gj-N", "paper11", "child-centroid")
+RULE_NAMES: tuple[str, ...] = (
+    "degree-N",
+    "xg-N",
+    "gj-N",
+    "paper11",
+    "child-centroid",
+    "<rule>-split",
+)
+
+
+def split_ties(
+    points: np.ndarray, weights: np.ndarray, *, tol: float = 1e-12, nudge: float = 1e-8
+) -> tuple[np.ndarray, np.ndarray]:
+    """Share every rule point that lies on a face or edge shared by children between them.
+
+    A point in ``k`` children (within ``tol`` in barycentric coordinates) becomes ``k``
+    points, each with weight ``w / k``, moved ``nudge`` of the way toward the centroid of
+    its own child, so that its child is unambiguous. The paper's 11-point rule has 7 such
+    points; giving each to one child leaves an inner child empty, and the particles then
+    no longer integrate the children exactly.
+
+    Args:
+        points: Reference points ``shape=(m, 3)``.
+        weights: Weights ``shape=(m,)``.
+        tol: Barycentric tolerance for "on the boundary of a child".
+        nudge: Fraction of the way to the child's centroid each copy is moved.
+
+    Returns:
+        The split rule: points ``shape=(m', 3)`` and weights ``shape=(m',)`` (same sum).
+    """
+    inside = child_barycentric(points).min(axis=2) >= -tol  # (m, 8)
+    rows, children = np.nonzero(inside)
+    share = weights[rows] / inside.sum(axis=1)[rows]
+    centroids = child_quadrature()[0]
+    moved = points[rows] + nudge * (centroids[children] - points[rows])
+    if not np.array_equal(locate_child(moved), children):  # pragma: no cover - geometry check
+        raise RuntimeError("split_ties: a split point is not in its own child")
+    return moved, share
+
+
 """The rule names :func:`particle_rule` understands (``N`` an integer degree)."""
 
 _REF_VOLUME = 1.0 / 6.0
@@ -171,7 +210,8 @@ def particle_rule(rule: Rule) -> tuple[np.ndarray, np.ndarray]:
 
     Args:
         rule: A name (``"degree-N"``, ``"xg-N"``, ``"gj-N"``, ``"paper11"``,
-            ``"child-centroid"``; see the module docstring) or a custom
+            ``"child-centroid"``; see the module docstring; a suffix ``"-split"``, e.g.
+            ``"paper11-split"``, applies :func:`split_ties`) or a custom
             ``(points, weights)`` tuple with points ``shape=(m, 3)`` in basix
             reference coordinates and weights ``shape=(m,)``.
 
@@ -186,6 +226,8 @@ def particle_rule(rule: Rule) -> tuple[np.ndarray, np.ndarray]:
             cell boundary.
     """
     if isinstance(rule, str):
+        if rule.endswith("-split"):
+            return split_ties(*particle_rule(rule.removesuffix("-split")))
         if rule == "paper11":
             return tuple(a.copy() for a in paper11_rule())  # type: ignore[return-value]
         if rule == "child-centroid":

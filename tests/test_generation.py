@@ -393,3 +393,27 @@ def test_bad_meshes_refused():
     curved = dolfinx.mesh.create_mesh(comm, cells, domain, nodes)
     with pytest.raises(ValueError, match="affine"):
         create_particles(curved, "xg-1")
+
+
+def test_split_ties_shares_points_on_child_boundaries():
+    from fenicsx_mpm.generation import particle_rule
+    from fenicsx_mpm.subdivision import child_barycentric, locate_child
+
+    p11, _ = particle_rule("paper11")
+    on_faces = (child_barycentric(p11).min(axis=2) >= -1e-12).sum(axis=1) > 1
+    assert on_faces.sum() == 7  # the centroid and the 6 edge-orbit points
+    pts, wts = particle_rule("paper11-split")
+    assert wts.sum() == pytest.approx(1.0 / 6.0, rel=1e-14)
+    children = locate_child(pts)
+    depth = child_barycentric(pts)[np.arange(len(pts)), children].min(axis=1)
+    assert np.all(depth > 0)  # strictly inside their own child: no tie-break left
+    per_child = np.bincount(children, weights=wts, minlength=8)
+    # Equal shares in the 4 corner children and in the 4 inner ones (by symmetry of the rule).
+    np.testing.assert_allclose(per_child[:4], per_child[0], rtol=1e-12)
+    np.testing.assert_allclose(per_child[4:], per_child[4], rtol=1e-12)
+    assert np.all(per_child > 0)
+    # A rule with no point on a child boundary is left as it is.
+    c, w = particle_rule("child-centroid")
+    c2, w2 = particle_rule("child-centroid-split")
+    np.testing.assert_allclose(c2, c, atol=1e-8)
+    np.testing.assert_array_equal(w2, w)
