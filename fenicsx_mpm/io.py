@@ -192,9 +192,19 @@ def _attribute(name: str, item: ET.Element, shape: tuple[int, ...], center: str)
 
 
 class _SeriesWriter:
-    """Closing and context management shared by the writers of a ``_Series``."""
+    """File name, times, closing and context management shared by the writers of a series."""
 
     _series: "_Series"
+
+    @property
+    def filename(self) -> Path:
+        """The XDMF file."""
+        return self._series.xdmf
+
+    @property
+    def times(self) -> list[float]:
+        """The times written so far."""
+        return list(self._series.times)
 
     def close(self) -> None:
         """Finish the series (the file is already complete after each write)."""
@@ -244,16 +254,6 @@ class ParticleWriter(_SeriesWriter):
                 f"ParticleWriter: unknown fields {unknown}; known: {sorted(PARTICLE_FIELDS)}"
             )
         self._series = _Series(comm, filename, "particles")
-
-    @property
-    def filename(self) -> Path:
-        """The XDMF file."""
-        return self._series.xdmf
-
-    @property
-    def times(self) -> list[float]:
-        """The times written so far."""
-        return list(self._series.times)
 
     def write(
         self, t: float, particles: ParticleSet, extra: Mapping[str, np.ndarray] | None = None
@@ -360,16 +360,6 @@ class MeshWriter(_SeriesWriter):
         self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
         nodes = self._S.dofmap.list[: self._num_cells][:, CHILD_NODES].reshape(-1, 4)
         self._topology = imap.local_to_global(nodes.ravel().astype(np.int32)).reshape(-1, 4)
-
-    @property
-    def filename(self) -> Path:
-        """The XDMF file."""
-        return self._series.xdmf
-
-    @property
-    def times(self) -> list[float]:
-        """The times written so far."""
-        return list(self._series.times)
 
     def _node_map(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
         """Local (block) dof of ``V`` at each owned writer node (both nodal at the iso nodes)."""
