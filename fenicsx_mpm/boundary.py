@@ -16,6 +16,8 @@ import numpy as np
 import dolfinx
 import dolfinx.fem
 
+from fenicsx_mpm.search import RigidMotion
+
 __all__ = [
     "DisplacementBC",
     "fixed",
@@ -29,15 +31,8 @@ Increment = Callable[[np.ndarray, float], np.ndarray]
 
 
 def rotation_matrix(axis: Sequence[float], angle: float) -> np.ndarray:
-    """Rotation by ``angle`` (radians, right-handed) about ``axis`` (Rodrigues' formula).
-
-    Returns:
-        ``shape=(3, 3)``.
-    """
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+    """Rotation by ``angle`` (radians, right-handed) about ``axis``, ``shape=(3, 3)``."""
+    return RigidMotion.about_axis(angle, axis).rotation
 
 
 @dataclass

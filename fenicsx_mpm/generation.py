@@ -38,7 +38,12 @@ import basix
 import dolfinx
 
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.subdivision import child_barycentric, child_quadrature, locate_child
+from fenicsx_mpm.subdivision import (
+    check_parent_mesh,
+    child_barycentric,
+    child_quadrature,
+    locate_child,
+)
 
 __all__ = ["RULE_NAMES", "create_particles", "paper11_rule", "particle_rule", "split_ties"]
 
@@ -243,18 +248,6 @@ def particle_rule(rule: Rule) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def _check_mesh(msh: dolfinx.mesh.Mesh) -> None:
-    if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
-        raise ValueError(f"particles need a tetrahedral mesh, got {msh.topology.cell_type.name}")
-    if msh.geometry.dim != 3:
-        raise ValueError(f"particles need a mesh in 3D space, got geometric dim {msh.geometry.dim}")
-    if len(msh.geometry.cmaps) != 1 or msh.geometry.cmaps[0].degree != 1:
-        raise ValueError(
-            "particles need an affine (degree-1) geometry; this mesh has a coordinate element "
-            f"of degree {msh.geometry.cmaps[0].degree}"
-        )
-
-
 def _per_cell(
     value: float | np.ndarray, cells: np.ndarray, num_owned: int, what: str
 ) -> np.ndarray:
@@ -364,7 +357,7 @@ def create_particles(
     Note:
         Only the selected cells hold particles, so the mesh may be larger than the body.
     """
-    _check_mesh(msh)
+    check_parent_mesh(msh, "create_particles")
     points, weights = particle_rule(rule)
     num_owned = msh.topology.index_map(3).size_local
     # Region and per-cell inputs are checked on every rank and refused on all of them

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fenicsx_mpm.boundary import rotation_matrix
+from fenicsx_mpm.search import RigidMotion
 
 __all__ = ["MeshMotion", "RigidRotation", "as_mesh_motion"]
 
@@ -35,20 +35,20 @@ class RigidRotation:
     angle_per_step: float
     angle: float = field(default=0.0)
 
+    def frame(self, angle: float | None = None) -> RigidMotion:
+        """The grid's rigid motion at ``angle`` (default: the current angle), for the search."""
+        return RigidMotion.about_axis(
+            self.angle if angle is None else angle, self.axis, self.centre
+        )
+
     @property
     def R(self) -> np.ndarray:
         """Current rotation of the grid from its initial position, ``shape=(3, 3)``."""
-        return rotation_matrix(self.axis, self.angle)
-
-    def to_mesh_frame(self, x: np.ndarray) -> np.ndarray:
-        """Current positions ``shape=(n, 3)`` mapped to the mesh's initial frame."""
-        c = np.asarray(self.centre, dtype=np.float64)
-        return (x - c) @ self.R + c  # Rᵀ (x − c) + c, row-wise
+        return self.frame().rotation
 
     def grid_displacement(self, X: np.ndarray) -> np.ndarray:
         """Displacement of initial grid points ``X`` (``shape=(n, 3)``) to the current grid."""
-        c = np.asarray(self.centre, dtype=np.float64)
-        return (X - c) @ self.R.T + c - X
+        return self.frame().to_current(X) - X
 
 
 MeshMotion = str | RigidRotation

@@ -29,13 +29,13 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import dolfinx.la
 
-from fenicsx_mpm.boundary import DisplacementBC, rotation_matrix
+from fenicsx_mpm.boundary import DisplacementBC
 from fenicsx_mpm.forms import StepForms, create_step_forms
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
 from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.search import RigidMotion, create_search
-from fenicsx_mpm.subdivision import CHILD_NODES, locate_child
+from fenicsx_mpm.search import create_search
+from fenicsx_mpm.subdivision import CHILD_NODES, check_parent_mesh, locate_child
 
 __all__ = ["ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
 
@@ -156,7 +156,7 @@ class MPMProblem:
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
     ):
-        _check_mesh(msh)
+        check_parent_mesh(msh, "MPMProblem")
         if formulation not in ("F", "Fbar"):
             raise ValueError(f"formulation must be 'F' or 'Fbar', got {formulation!r}")
         if on_lost not in ("raise", "drop"):
@@ -349,8 +349,7 @@ class MPMProblem:
         st.cells = np.unique(p.cell).astype(np.int32)
         st.slot = np.searchsorted(st.cells, p.cell) * 8 + p.child  # particle → active child
         st.forms = {name: sf.create(name, st.cells) for name in sf.compiled}
-        st.free = self._free_dofs(p)
-        self._free_local = st.free
+        st.free, st.active = self._free_dofs(p)
         st.is_free = PETSc.IS().createGeneral(
             (self._global_dof0 + st.free).astype(PETSc.IntType), comm=self.comm
         )
@@ -430,7 +429,7 @@ class MPMProblem:
                 first = predictor and it == 0
                 self._evaluate(st, tangent=False)
                 if not first:
-                    rnorm, norm = self._residual_norms(st.b, st.fext, st.r, st.free)
+                    rnorm, norm = self._residual_norms(st)
                     history.residuals.append(norm)
                     if not np.isfinite(norm):
                         raise _StepFailure("non-finite out-of-balance force")
@@ -489,8 +488,12 @@ class MPMProblem:
         self._assemble_tangent(st.K, st.forms)
 
     # ------------------------------------------------------------------ pieces of a step
-    def _free_dofs(self, p: ParticleSet) -> np.ndarray:
-        """Owned free DOFs: nodes of children holding particles (on any rank), unconstrained."""
+    def _free_dofs(self, p: ParticleSet) -> tuple[np.ndarray, np.ndarray]:
+        """Owned free DOFs and the mask of owned active DOFs.
+
+        Active: nodes of children holding particles (on any rank); free: active and
+        unconstrained.
+        """
         imap = self.V.dofmap.index_map
         marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
         marker.array[:] = 0
@@ -499,8 +502,7 @@ class MPMProblem:
         marker.scatter_reverse(dolfinx.la.InsertMode.add)
         active_nodes = marker.array[: imap.size_local] > 0
         active = np.repeat(active_nodes, 3)
-        self._active_owned_dofs = active
-        return np.flatnonzero(active & ~self._constrained).astype(np.int64)
+        return np.flatnonzero(active & ~self._constrained).astype(np.int64), active
 
     def _scatter_add(self, b: np.ndarray) -> np.ndarray:
         """Accumulate ghost contributions on owners and refresh ghosts."""
@@ -562,15 +564,15 @@ class MPMProblem:
             for m in (C, B, CDB, D):
                 m.destroy()
 
-    def _residual_norms(self, b, fext, r, free_local) -> tuple[float, float]:
+    def _residual_norms(self, st: "_Step") -> tuple[float, float]:
         """Out-of-balance norm on the free DOFs: absolute, and relative to the force level.
 
         The force level is the larger of the internal force on all active DOFs (reactions
         included) and the external force.
         """
         owned = self._num_owned_nodes * 3
-        ba = b[:owned][self._active_owned_dofs]
-        sq = np.array([ba @ ba, fext[:owned] @ fext[:owned], r[free_local] @ r[free_local]])
+        ba, fe, rf = st.b[:owned][st.active], st.fext[:owned], st.r[st.free]
+        sq = np.array([ba @ ba, fe @ fe, rf @ rf])
         sq = self.comm.allreduce(sq, op=MPI.SUM)
         ref, rnorm = np.sqrt(max(sq[0], sq[1])), float(np.sqrt(sq[2]))
         return rnorm, (rnorm / ref if ref > 0 else 0.0)
@@ -663,7 +665,7 @@ class MPMProblem:
             X = x_new
             if isinstance(self.motion, RigidRotation):
                 angle = self.motion.angle + fraction * self.motion.angle_per_step
-                frame = RigidMotion(rotation_matrix(self.motion.axis, angle), self.motion.centre)
+                frame = self.motion.frame(angle)
                 X = frame.to_mesh_frame(x_new)
             res = self.search.locate(X, p.cell)
             self.search_statistics.append(res)
@@ -712,6 +714,7 @@ class _Step:
     slot: np.ndarray
     forms: dict
     free: np.ndarray
+    active: np.ndarray
     is_free: PETSc.IS
     du_bc: np.ndarray
     fext: np.ndarray
@@ -723,19 +726,3 @@ class _Step:
     update: dict
     b: np.ndarray
     r: np.ndarray
-
-
-def _to_frame(motion: RigidRotation, angle: float, x: np.ndarray) -> np.ndarray:
-    saved = motion.angle
-    motion.angle = angle
-    try:
-        return motion.to_mesh_frame(x)
-    finally:
-        motion.angle = saved
-
-
-def _check_mesh(msh: dolfinx.mesh.Mesh) -> None:
-    if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
-        raise ValueError(f"the mesh must be tetrahedral, got {msh.topology.cell_type.name} cells")
-    if msh.geometry.cmaps[0].degree != 1:
-        raise ValueError("the mesh geometry must be affine (degree-1 coordinate element)")

@@ -45,6 +45,8 @@ import dolfinx.geometry
 import dolfinx.la
 import dolfinx.mesh
 
+from fenicsx_mpm.subdivision import check_parent_mesh
+
 __all__ = [
     "RigidMotion",
     "SearchResult",
@@ -57,15 +59,7 @@ __all__ = [
 
 def _cell_vertex_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
     """Geometry node indices of the four vertices of every local cell, ``shape=(nc, 4)``."""
-    if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
-        raise ValueError(
-            f"the walking search needs a tetrahedral mesh, got {msh.topology.cell_type}"
-        )
-    if msh.geometry.cmaps[0].degree != 1:
-        raise ValueError(
-            f"the walking search needs an affine (degree 1) geometry, got degree "
-            f"{msh.geometry.cmaps[0].degree}"
-        )
+    check_parent_mesh(msh, "walking search")
     return msh.geometry.dofmaps[0][:, :4]
 
 

@@ -14,10 +14,12 @@ import functools
 import numpy as np
 
 import basix
+import dolfinx.mesh
 
 __all__ = [
     "CHILD_NODES",
     "REFERENCE_NODES",
+    "check_parent_mesh",
     "child_barycentric",
     "child_quadrature",
     "locate_child",
@@ -144,3 +146,24 @@ def locate_child(xi: np.ndarray, *, tol: float = 1e-12) -> np.ndarray:
     depth = lam.min(axis=2)  # (n, 8): > 0 strictly inside, ≈ 0 on the boundary
     best = depth.max(axis=1, keepdims=True)
     return np.argmax(depth >= best - tol, axis=1).astype(np.int32)
+
+
+def check_parent_mesh(msh: dolfinx.mesh.Mesh, user: str) -> None:
+    """Refuse a mesh that cannot be a mesh of P2 parents.
+
+    Args:
+        msh: The mesh.
+        user: Who needs the mesh, for the message (e.g. ``"create_particles"``).
+
+    Raises:
+        ValueError: Non-tetrahedral cells, a geometry not in 3D, or a non-affine geometry.
+    """
+    if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
+        raise ValueError(f"{user}: the mesh must be tetrahedral, got {msh.topology.cell_type.name}")
+    if msh.geometry.dim != 3:
+        raise ValueError(f"{user}: the mesh must lie in 3D space, got dim {msh.geometry.dim}")
+    if len(msh.geometry.cmaps) != 1 or msh.geometry.cmaps[0].degree != 1:
+        raise ValueError(
+            f"{user}: the geometry must be affine (degree 1), this mesh has a coordinate "
+            f"element of degree {msh.geometry.cmaps[0].degree}"
+        )
