@@ -357,7 +357,8 @@ class MPMProblem:
         x_nodes = self.grid_nodes
         for bc in self.bcs:
             st.du_bc[bc.dofs] = bc.values(x_nodes, fraction)
-        st.fext = self._external_force(p)
+        st.N = self._iso.tabulate(0, p.xi)[0, :, :, 0]  # basis at the particles, (n, 10)
+        st.fext = self._external_force(p, st.N)
         st.vol_child = np.repeat(self._child_volume0[st.cells], 8)[:, None]
         st.weight = np.zeros(st.cells.size * 8)
         np.add.at(st.weight, st.slot, p.volume)  # particle volume held by each active child
@@ -456,7 +457,7 @@ class MPMProblem:
             st.K.destroy()
             if st.Kff is not None:
                 st.Kff.destroy()
-        self._commit(fraction, st.update, st.dFp, st.r, out)
+        self._commit(fraction, st, out)
 
     def _update_increment(self, st: "_Step", delta: np.ndarray, max_halvings: int = 8) -> None:
         """Add a Newton correction, halving it while it would invert a child with particles.
@@ -519,10 +520,9 @@ class MPMProblem:
         arr[:] = 0.0
         arr[f.function_space.dofmap.list[cells].ravel()] = values
 
-    def _external_force(self, p: ParticleSet) -> np.ndarray:
+    def _external_force(self, p: ParticleSet, N: np.ndarray) -> np.ndarray:
         f = np.zeros(self.forms.du.x.array.size)
         if self.gravity is not None and len(p):
-            N = self._iso.tabulate(0, p.xi)[0, :, :, 0]  # (n, 10)
             nodes = self.V.dofmap.list[p.cell]  # (n, 10)
             force = (N * p.mass[:, None])[:, :, None] * self.gravity[None, None, :]
             dofs = nodes[:, :, None] * 3 + np.arange(3)[None, None, :]
@@ -634,10 +634,10 @@ class MPMProblem:
             modes.append(v)
         return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
 
-    def _commit(self, fraction: float, update: dict, dFp: np.ndarray, r: np.ndarray, out: dict):
+    def _commit(self, fraction: float, st: "_Step", out: dict):
         """Take the converged increment: particle state, positions, grid, search."""
-        p = self.particles
-        sf = self.forms
+        p, sf = self.particles, self.forms
+        N, update, dFp, r = st.N, st.update, st.dFp, st.r
         du = sf.du.x.array.reshape(-1, 3)
         x_end_nodes = self.grid_nodes + du
 
@@ -653,7 +653,6 @@ class MPMProblem:
                 torque = float(np.sum(np.cross(arm, rn[nodes]) @ bc.axis))
                 out["torques"][bc.name] = self.comm.allreduce(torque, op=MPI.SUM)
 
-        N = self._iso.tabulate(0, p.xi)[0, :, :, 0]
         x_new = p.x + np.einsum("pa,pai->pi", N, du[self.V.dofmap.list[p.cell]])
         F_new = dFp @ p.F
 
@@ -717,6 +716,7 @@ class _Step:
     active: np.ndarray
     is_free: PETSc.IS
     du_bc: np.ndarray
+    N: np.ndarray
     fext: np.ndarray
     vol_child: np.ndarray
     weight: np.ndarray
