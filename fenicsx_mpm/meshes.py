@@ -9,9 +9,16 @@ linear tetrahedra in the analysis.
   40 children), with :func:`cube_boundary_facets` / :func:`cube_facet_tags` for its faces.
 * :func:`create_vane_mesh`: the Griffiths & Lane (1990) vane shear set-up meshed with
   gmsh (OCC kernel: a soil cylinder minus the cruciform blade), refined at the blade tips,
-  with cell and facet tags (:data:`VANE_TAGS`). :func:`load_vane_mesh` reads the committed
-  copies in ``meshes/`` (``vane_coarse.xdmf``, ``vane_paper.xdmf``), written by
-  ``meshes/vane.py``, or generates a mesh when its file is missing.
+  with cell and facet tags (:data:`VANE_TAGS`).
+* :func:`create_layered_vane_mesh`: the same set-up with thin structured layers at the
+  failure surface ``r = r_v``: a 2D section (gmsh built-in kernel; structured graded
+  quadrilaterals split into triangles around the circle swept by the blade tips,
+  unstructured triangles inside and outside) extruded in ``z``. The width of the first
+  layer of children is the narrowest possible discrete shear band, which sets how close
+  the limit torque comes to ``2π r_v² H c_u``.
+* :func:`load_vane_mesh` reads the committed copies in ``meshes/`` (``vane_coarse.xdmf``,
+  ``vane_paper.xdmf``, ``vane_layered.xdmf``), written by ``meshes/vane.py``, or
+  generates a mesh when its file is missing.
 """
 
 import os
@@ -31,12 +38,15 @@ __all__ = [
     "MESH_DIR",
     "VANE_BLADE",
     "VANE_BOTTOM",
+    "VANE_LAYERED",
     "VANE_OUTER",
     "VANE_SIZES",
     "VANE_SOIL",
     "VANE_TAGS",
     "VANE_TOP",
     "create_five_tet_cube",
+    "create_layered_vane_mesh",
+    "create_named_vane_mesh",
     "create_vane_mesh",
     "cube_boundary_facets",
     "cube_facet_tags",
@@ -72,6 +82,13 @@ VANE_TAGS: dict[str, int] = {
 VANE_SIZES: dict[str, float] = {"coarse": 1.4, "paper": 0.805}
 """``size_factor`` of the named vane meshes: ``coarse`` (≈ 2 800 parents) and ``paper``
 (≈ 11 900 parents ≈ the paper's 95 456 linear tetrahedra)."""
+
+VANE_LAYERED: dict[str, dict] = {
+    "layered": {"first_layer": 0.015, "growth": 1.25, "layers": 8, "n_arc": 12, "n_z": 2},
+}
+"""Parameters of :func:`create_layered_vane_mesh` for the named layered meshes:
+``layered`` (≈ 11 400 parents ≈ 91 400 linear tetrahedra, the paper's scale, with a first
+layer of parents 0.015 r_v thick at ``r = r_v``)."""
 
 
 def _tet_element():
@@ -173,6 +190,28 @@ def cube_facet_tags(
     return tags
 
 
+def _add_vane_groups(gmsh, surfaces: list[int], volumes: list[int], r_v: float, height: float):
+    """Physical groups of the vane model: boundary surfaces classified by position."""
+    groups: dict[int, list[int]] = {VANE_BLADE: [], VANE_OUTER: [], VANE_TOP: [], VANE_BOTTOM: []}
+    eps = 1e-3 * r_v
+    for surface in surfaces:
+        xmin, ymin, zmin, xmax, ymax, zmax = gmsh.model.getBoundingBox(2, surface)
+        if abs(zmin - height) < eps and abs(zmax - height) < eps:
+            groups[VANE_TOP].append(surface)
+        elif abs(zmin) < eps and abs(zmax) < eps:
+            groups[VANE_BOTTOM].append(surface)
+        elif max(abs(xmin), abs(xmax), abs(ymin), abs(ymax)) > 1.5 * r_v:
+            groups[VANE_OUTER].append(surface)
+        else:
+            groups[VANE_BLADE].append(surface)
+    names = {v: k for k, v in VANE_TAGS.items()}
+    for tag, tagged in groups.items():
+        if not tagged:
+            raise RuntimeError(f"vane mesh: no surface classified as {names[tag]}")
+        gmsh.model.addPhysicalGroup(2, tagged, tag, name=names[tag])
+    gmsh.model.addPhysicalGroup(3, volumes, VANE_SOIL, name="soil")
+
+
 def _build_vane_model(gmsh, r_v: float, size_factor: float, tip_size: float, outer_size: float):
     """Add the vane geometry, physical groups and size field to the current gmsh model."""
     radius, height, thickness = 3.0 * r_v, r_v, 0.1 * r_v
@@ -187,24 +226,8 @@ def _build_vane_model(gmsh, r_v: float, size_factor: float, tip_size: float, out
     if len(soil) != 1:
         raise RuntimeError(f"vane mesh: the OCC cut gave {len(soil)} volumes, expected 1")
 
-    groups: dict[int, list[int]] = {VANE_BLADE: [], VANE_OUTER: [], VANE_TOP: [], VANE_BOTTOM: []}
-    eps = 1e-3 * r_v
-    for _, surface in gmsh.model.getBoundary(soil, oriented=False):
-        xmin, ymin, zmin, xmax, ymax, zmax = gmsh.model.getBoundingBox(2, surface)
-        if abs(zmin - height) < eps and abs(zmax - height) < eps:
-            groups[VANE_TOP].append(surface)
-        elif abs(zmin) < eps and abs(zmax) < eps:
-            groups[VANE_BOTTOM].append(surface)
-        elif max(abs(xmin), abs(xmax), abs(ymin), abs(ymax)) > 1.5 * r_v:
-            groups[VANE_OUTER].append(surface)
-        else:
-            groups[VANE_BLADE].append(surface)
-    names = {v: k for k, v in VANE_TAGS.items()}
-    for tag, surfaces in groups.items():
-        if not surfaces:
-            raise RuntimeError(f"vane mesh: no surface classified as {names[tag]}")
-        gmsh.model.addPhysicalGroup(2, surfaces, tag, name=names[tag])
-    gmsh.model.addPhysicalGroup(3, [soil[0][1]], VANE_SOIL, name="soil")
+    surfaces = [s for _, s in gmsh.model.getBoundary(soil, oriented=False)]
+    _add_vane_groups(gmsh, surfaces, [soil[0][1]], r_v, height)
 
     # Size: finest on the cylinder r = r_v swept by the blade tips (where the failure
     # surface forms), growing linearly with |r - r_v| up to the outer size at 2 r_v away.
@@ -221,7 +244,6 @@ def _build_vane_model(gmsh, r_v: float, size_factor: float, tip_size: float, out
         "Mesh.MeshSizeFromCurvature",
     ):
         gmsh.option.setNumber(option, 0)
-    gmsh.option.setNumber("General.NumThreads", 1)  # deterministic meshes
 
 
 def create_vane_mesh(
@@ -265,6 +287,16 @@ def create_vane_mesh(
         raise ValueError(
             "create_vane_mesh: r_v, size_factor, tip_size and outer_size must be positive"
         )
+    return _generate(
+        comm,
+        rank,
+        verbose,
+        lambda gmsh: _build_vane_model(gmsh, r_v, size_factor, tip_size, outer_size),
+    )
+
+
+def _generate(comm: MPI.Comm, rank: int, verbose: bool, build):
+    """Run ``build(gmsh)`` on ``rank``, mesh in 3D and hand the mesh and tags to DOLFINx."""
     import gmsh
 
     model = None
@@ -274,9 +306,10 @@ def create_vane_mesh(
         if started:
             gmsh.initialize(interruptible=False)
         gmsh.option.setNumber("General.Terminal", int(verbose))
+        gmsh.option.setNumber("General.NumThreads", 1)  # deterministic meshes
         gmsh.model.add("vane")
         try:
-            _build_vane_model(gmsh, r_v, size_factor, tip_size, outer_size)
+            build(gmsh)
             gmsh.model.mesh.generate(3)
         except Exception:
             gmsh.model.remove()
@@ -295,6 +328,160 @@ def create_vane_mesh(
     data.cell_tags.name = "cell_tags"
     data.facet_tags.name = "facet_tags"
     return data.mesh, data.cell_tags, data.facet_tags
+
+
+def _build_layered_vane_model(
+    gmsh,
+    r_v: float,
+    first_layer: float,
+    growth: float,
+    layers: int,
+    n_arc: int,
+    n_tip: int,
+    n_z: int,
+    inner_size: float,
+    outer_size: float,
+):
+    """Add the layered vane model: a 2D section with a structured band, extruded in z."""
+    half, radius, height = 0.05 * r_v, 3.0 * r_v, r_v
+    geo = gmsh.model.geo
+    r_tip = float(np.hypot(r_v, half))  # radius of the blade's tip corners
+    band = first_layer * r_v * (layers if growth == 1.0 else (growth**layers - 1) / (growth - 1))
+    r_band = r_tip + band
+    if r_band >= 0.9 * radius:
+        raise ValueError(f"create_layered_vane_mesh: the band reaches r = {r_band / r_v:.2f} r_v")
+    h_in, h_out = inner_size * r_v, outer_size * r_v
+    h_band = 2 * np.pi * r_band / (4 * (n_arc + n_tip))  # spacing along the band's outer arc
+
+    def turned(x, y, quarter):
+        c, s = np.cos(quarter * np.pi / 2), np.sin(quarter * np.pi / 2)
+        return float(c * x - s * y), float(s * x + c * y)
+
+    centre = geo.addPoint(0.0, 0.0, 0.0)
+    # Corners counter-clockwise: tip q has corners 2q (lower) and 2q + 1 (upper).
+    corners, band_points, roots, rim = [], [], [], []
+    for q in range(4):
+        for side in (-1.0, 1.0):
+            x, y = turned(r_v, side * half, q)
+            corners.append(geo.addPoint(x, y, 0.0, h_in))
+            band_points.append(geo.addPoint(x * r_band / r_tip, y * r_band / r_tip, 0.0, h_band))
+        roots.append(geo.addPoint(*turned(half, half, q), 0.0, h_in))  # between arms q, q + 1
+        rim.append(geo.addPoint(*turned(radius, 0.0, q), 0.0, h_out))
+    # The band's inner edge alternates tip faces (even) and arcs of radius r_tip (odd).
+    inner, outer_edge, radial = [], [], []
+    for i in range(8):
+        j = (i + 1) % 8
+        if i % 2 == 0:
+            inner.append(geo.addLine(corners[i], corners[j]))
+        else:
+            inner.append(geo.addCircleArc(corners[i], centre, corners[j]))
+        outer_edge.append(geo.addCircleArc(band_points[i], centre, band_points[j]))
+        radial.append(geo.addLine(corners[i], band_points[i]))
+    rim_arcs = [geo.addCircleArc(rim[q], centre, rim[(q + 1) % 4]) for q in range(4)]
+    lower_sides = [geo.addLine(roots[(q - 1) % 4], corners[2 * q]) for q in range(4)]
+    upper_sides = [geo.addLine(corners[2 * q + 1], roots[q]) for q in range(4)]
+
+    band_surfaces = [
+        geo.addPlaneSurface(
+            [geo.addCurveLoop([inner[i], radial[(i + 1) % 8], -outer_edge[i], -radial[i]])]
+        )
+        for i in range(8)
+    ]
+    inside = [  # between the arms q and q + 1, inside the circle of the tips
+        geo.addPlaneSurface(
+            [geo.addCurveLoop([inner[2 * q + 1], -lower_sides[(q + 1) % 4], -upper_sides[q]])]
+        )
+        for q in range(4)
+    ]
+    outside = geo.addPlaneSurface([geo.addCurveLoop(rim_arcs), geo.addCurveLoop(outer_edge)])
+    for i in range(8):
+        if i % 2 == 0:  # across a tip: uniform
+            geo.mesh.setTransfiniteCurve(inner[i], n_tip + 1)
+            geo.mesh.setTransfiniteCurve(outer_edge[i], n_tip + 1)
+        else:  # between tips: finer towards the tips
+            geo.mesh.setTransfiniteCurve(inner[i], n_arc + 1, "Bump", 0.6)
+            geo.mesh.setTransfiniteCurve(outer_edge[i], n_arc + 1, "Bump", 0.6)
+        geo.mesh.setTransfiniteCurve(radial[i], layers + 1, "Progression", growth)
+    for surface in band_surfaces:
+        geo.mesh.setTransfiniteSurface(surface, "Alternate")
+    sections = band_surfaces + inside + [outside]
+    extruded = geo.extrude([(2, s) for s in sections], 0.0, 0.0, height, numElements=[n_z])
+    geo.synchronize()
+
+    volumes = [tag for dim, tag in extruded if dim == 3]
+    boundary = [s for _, s in gmsh.model.getBoundary([(3, v) for v in volumes], oriented=False)]
+    _add_vane_groups(gmsh, boundary, volumes, r_v, height)
+    for option, value in (("Mesh.MeshSizeFromPoints", 1), ("Mesh.MeshSizeExtendFromBoundary", 1)):
+        gmsh.option.setNumber(option, value)
+
+
+def create_layered_vane_mesh(
+    comm: MPI.Comm,
+    *,
+    r_v: float = 0.05,
+    first_layer: float = 0.015,
+    growth: float = 1.25,
+    layers: int = 8,
+    n_arc: int = 12,
+    n_tip: int = 2,
+    n_z: int = 2,
+    inner_size: float = 0.2,
+    outer_size: float = 0.5,
+    rank: int = 0,
+    verbose: bool = False,
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags, dolfinx.mesh.MeshTags]:
+    """Mesh the vane shear set-up with thin layers at the failure surface ``r = r_v``.
+
+    Same geometry and tags as :func:`create_vane_mesh`. The problem does not vary along
+    the axis (blade over the full height, smooth ends), so the mesh is a section in the
+    ``x``–``y`` plane extruded over ``0 ≤ z ≤ H`` in ``n_z`` layers of prisms, each split
+    into 3 tetrahedra. In the section, a band around the circle through the blade's tip
+    corners (radius ``√(r_v² + (0.05 r_v)²)``) is structured: ``layers`` rings of
+    quadrilaterals (each split into 2 triangles), the first ``first_layer · r_v`` thick
+    and each next ``growth`` times thicker; ``n_tip`` divisions across each tip and
+    ``n_arc`` along each arc between tips (finer towards the tips). Inside the band (the
+    soil between the arms, which turns nearly rigidly) and outside it (to the fixed outer
+    surface) the triangles are unstructured, of size ``inner_size · r_v`` at the blade
+    and ``outer_size · r_v`` at ``r = 3 r_v``.
+
+    Args:
+        comm: Communicator of the mesh.
+        r_v: Vane radius.
+        first_layer: Radial thickness of the first ring of parents at the tips, as a
+            multiple of ``r_v`` (its children are half as thick).
+        growth: Thickness ratio of consecutive rings (≥ 1).
+        layers: Rings in the band.
+        n_arc: Divisions along each of the 4 arcs between tips.
+        n_tip: Divisions across each tip face.
+        n_z: Layers along the axis.
+        inner_size: Element size at the blade's arms, as a multiple of ``r_v``.
+        outer_size: Element size at the outer surface, as a multiple of ``r_v``.
+        rank: Rank on which gmsh builds the model.
+        verbose: Let gmsh print its progress.
+
+    Returns:
+        ``(msh, cell_tags, facet_tags)`` as for :func:`create_vane_mesh`.
+
+    Raises:
+        ValueError: If a size or count is not positive, ``growth < 1``, or the band
+            reaches the outer surface.
+        RuntimeError: If gmsh's geometry is not the expected one.
+    """
+    counts = (layers, n_arc, n_tip, n_z)
+    if not (r_v > 0 and first_layer > 0 and inner_size > 0 and outer_size > 0):
+        raise ValueError("create_layered_vane_mesh: r_v and the sizes must be positive")
+    if min(counts) < 1 or any(int(c) != c for c in counts):
+        raise ValueError("create_layered_vane_mesh: layers, n_arc, n_tip, n_z must be ≥ 1")
+    if not growth >= 1.0:
+        raise ValueError(f"create_layered_vane_mesh: growth must be ≥ 1, got {growth}")
+    return _generate(
+        comm,
+        rank,
+        verbose,
+        lambda gmsh: _build_layered_vane_model(
+            gmsh, r_v, first_layer, growth, layers, n_arc, n_tip, n_z, inner_size, outer_size
+        ),
+    )
 
 
 def write_mesh_with_tags(
@@ -334,6 +521,17 @@ def _read_mesh_with_tags(
     return msh, cell_tags, facet_tags
 
 
+def create_named_vane_mesh(
+    comm: MPI.Comm, name: str
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags, dolfinx.mesh.MeshTags]:
+    """Generate a named vane mesh (:data:`VANE_SIZES` or :data:`VANE_LAYERED`) with gmsh."""
+    if name in VANE_SIZES:
+        return create_vane_mesh(comm, size_factor=VANE_SIZES[name])
+    if name in VANE_LAYERED:
+        return create_layered_vane_mesh(comm, **VANE_LAYERED[name])
+    raise ValueError(f"no vane mesh is named {name!r}: {sorted(VANE_SIZES | VANE_LAYERED)}")
+
+
 def load_vane_mesh(
     comm: MPI.Comm, name: str | Path = "coarse", *, generate: bool = True
 ) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags, dolfinx.mesh.MeshTags]:
@@ -341,7 +539,8 @@ def load_vane_mesh(
 
     Args:
         comm: Communicator of the mesh.
-        name: ``"coarse"`` or ``"paper"`` (the files ``meshes/vane_<name>.xdmf``), or the
+        name: ``"coarse"``, ``"paper"`` or ``"layered"`` (the files
+            ``meshes/vane_<name>.xdmf``), or the
             path of an XDMF file written by :func:`write_mesh_with_tags`.
         generate: For a named mesh whose file is missing, generate it with gmsh (and try to
             write it to ``meshes/`` for the next time) instead of raising.
@@ -352,12 +551,12 @@ def load_vane_mesh(
     Raises:
         ValueError: If ``name`` is neither a named mesh nor an existing file.
     """
-    if isinstance(name, str) and name in VANE_SIZES:
+    if isinstance(name, str) and (name in VANE_SIZES or name in VANE_LAYERED):
         path = MESH_DIR / f"vane_{name}.xdmf"
         if not path.exists():
             if not generate:
                 raise ValueError(f"load_vane_mesh: {path} is missing (run meshes/vane.py)")
-            mesh_and_tags = create_vane_mesh(comm, size_factor=VANE_SIZES[name])
+            mesh_and_tags = create_named_vane_mesh(comm, name)
             writable = comm.bcast(
                 bool(comm.rank != 0 or (MESH_DIR.is_dir() and os.access(MESH_DIR, os.W_OK))), root=0
             )
@@ -368,6 +567,7 @@ def load_vane_mesh(
     path = Path(name)
     if not path.exists():
         raise ValueError(
-            f"load_vane_mesh: {name!r} is not one of {sorted(VANE_SIZES)} nor an existing file"
+            f"load_vane_mesh: {name!r} is not one of {sorted(VANE_SIZES | VANE_LAYERED)} "
+            "nor an existing file"
         )
     return _read_mesh_with_tags(comm, path)

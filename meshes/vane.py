@@ -2,6 +2,7 @@
 
     python meshes/vane.py --size coarse     # -> meshes/vane_coarse.xdmf/.h5
     python meshes/vane.py --size paper      # -> meshes/vane_paper.xdmf/.h5
+    python meshes/vane.py --size layered    # -> meshes/vane_layered.xdmf/.h5 (thin layers at r_v)
     python meshes/vane.py --size 1.0 --out /tmp/vane.xdmf
 
 The mesh holds the P2 parents (linear tets); the analysis splits each into 8 children.
@@ -15,28 +16,39 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from fenicsx_mpm.meshes import MESH_DIR, VANE_SIZES, create_vane_mesh, write_mesh_with_tags
+from fenicsx_mpm.meshes import (
+    MESH_DIR,
+    VANE_LAYERED,
+    VANE_SIZES,
+    create_layered_vane_mesh,
+    create_vane_mesh,
+    write_mesh_with_tags,
+)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--size", default="coarse", help=f"one of {sorted(VANE_SIZES)} or a size factor"
+        "--size",
+        default="coarse",
+        help=f"one of {sorted(VANE_SIZES | VANE_LAYERED)} or a size factor",
     )
     parser.add_argument("--r-v", type=float, default=0.05, help="vane radius r_v [m]")
     parser.add_argument("--out", type=Path, default=None, help="output .xdmf file")
     args = parser.parse_args()
 
-    if args.size in VANE_SIZES:
-        factor = VANE_SIZES[args.size]
-        out = args.out or MESH_DIR / f"vane_{args.size}.xdmf"
-    else:
-        factor = float(args.size)
-        out = args.out or MESH_DIR / f"vane_{factor:g}.xdmf"
-
     comm = MPI.COMM_WORLD
     start = time.perf_counter()
-    msh, cell_tags, facet_tags = create_vane_mesh(comm, r_v=args.r_v, size_factor=factor)
+    if args.size in VANE_LAYERED:
+        factor = None
+        out = args.out or MESH_DIR / f"vane_{args.size}.xdmf"
+        mesh_and_tags = create_layered_vane_mesh(comm, r_v=args.r_v, **VANE_LAYERED[args.size])
+    else:
+        factor = VANE_SIZES[args.size] if args.size in VANE_SIZES else float(args.size)
+        name = args.size if args.size in VANE_SIZES else f"{factor:g}"
+        out = args.out or MESH_DIR / f"vane_{name}.xdmf"
+        mesh_and_tags = create_vane_mesh(comm, r_v=args.r_v, size_factor=factor)
+    msh, cell_tags, facet_tags = mesh_and_tags
     elapsed = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
     write_mesh_with_tags(out, msh, cell_tags, facet_tags)
     num_cells = msh.topology.index_map(3).size_global
@@ -44,6 +56,7 @@ def main() -> None:
         summary = {
             "file": str(out),
             "size_factor": factor,
+            "layered": VANE_LAYERED.get(args.size),
             "parent_cells": num_cells,
             "linear_children": 8 * num_cells,
             "vertices": msh.topology.index_map(0).size_global,

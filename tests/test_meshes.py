@@ -14,11 +14,13 @@ from fenicsx_mpm.meshes import (
     CUBE_TAGS,
     VANE_BLADE,
     VANE_BOTTOM,
+    VANE_LAYERED,
     VANE_OUTER,
     VANE_SOIL,
     VANE_TAGS,
     VANE_TOP,
     create_five_tet_cube,
+    create_layered_vane_mesh,
     create_vane_mesh,
     cube_boundary_facets,
     cube_facet_tags,
@@ -154,6 +156,51 @@ def test_vane_generated_and_round_trip(mpi_tmp_path):
     msh2, cell_tags2, facet_tags2 = load_vane_mesh(comm, path)
     assert msh2.topology.index_map(3).size_global == msh.topology.index_map(3).size_global
     assert check_vane(msh2, cell_tags2, facet_tags2) == pytest.approx(volume, rel=1e-13)
+
+
+def corner_ray_radii(msh, r_v=0.05):
+    """Radii of the vertices on the ray from the axis through the tip corner (r_v, t/2)."""
+    x = msh.geometry.x
+    angle = np.arctan2(0.05 * r_v, r_v)
+    on_ray = np.isclose(np.arctan2(x[:, 1], x[:, 0]), angle, atol=1e-9) & (x[:, 0] > 0.9 * r_v)
+    radii = np.concatenate(msh.comm.allgather(np.hypot(x[on_ray, 0], x[on_ray, 1])))
+    return np.unique(np.round(radii / r_v, 10))
+
+
+@pytest.mark.parametrize("name", sorted(VANE_LAYERED))
+def test_vane_layered_committed(name):
+    """The committed layered mesh: the vane geometry, paper scale, and its rings at r_v."""
+    msh, cell_tags, facet_tags = load_vane_mesh(MPI.COMM_WORLD, name, generate=False)
+    assert 10_000 <= msh.topology.index_map(3).size_global <= 13_000  # paper: 95 456 / 8
+    check_vane(msh, cell_tags, facet_tags)
+    p = VANE_LAYERED[name]
+    g, n = p["growth"], p["layers"]
+    rings = np.hypot(1.0, 0.05) + p["first_layer"] * (g ** np.arange(n + 1) - 1) / (g - 1)
+    radii = corner_ray_radii(msh)
+    assert radii.shape == rings.shape  # the ray is a structured edge of the band only
+    assert np.allclose(radii, rings, rtol=0, atol=1e-8)
+    # n_z layers of prisms of 3 tetrahedra: the vertices sit on n_z + 1 planes.
+    z = np.unique(np.round(np.concatenate(msh.comm.allgather(msh.geometry.x[:, 2])), 10))
+    assert np.allclose(z, np.linspace(0.0, 0.05, p["n_z"] + 1))
+
+
+def test_vane_layered_generated():
+    msh, cell_tags, facet_tags = create_layered_vane_mesh(
+        MPI.COMM_WORLD, first_layer=0.02, growth=1.5, layers=3, n_arc=4, n_z=1, inner_size=0.5
+    )
+    check_vane(msh, cell_tags, facet_tags)
+    ring = np.hypot(1.0, 0.05) + 0.02 * np.array([0.0, 1.0, 2.5, 4.75])
+    assert np.allclose(corner_ray_radii(msh), ring, rtol=0, atol=1e-8)
+
+
+def test_vane_layered_rejects_bad_input():
+    comm = MPI.COMM_WORLD
+    with pytest.raises(ValueError, match="growth"):
+        create_layered_vane_mesh(comm, growth=0.9)
+    with pytest.raises(ValueError, match="n_z"):
+        create_layered_vane_mesh(comm, n_z=0)
+    with pytest.raises(ValueError, match="band reaches"):
+        create_layered_vane_mesh(comm, first_layer=0.5, layers=8)
 
 
 def test_vane_rejects_bad_input():
