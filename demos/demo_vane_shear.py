@@ -34,7 +34,7 @@
 # ```
 # python demos/demo_vane_shear.py                     # coarse mesh, a few steps, F and F̄
 # mpiexec -n 2 python demos/demo_vane_shear.py        # the same on two ranks
-# python demos/demo_vane_shear.py --paper             # paper mesh, run to the plateau
+# python demos/demo_vane_shear.py --paper             # paper-scale mesh, to the plateau
 # ```
 #
 # Outputs in `--out`: `summary.json`, `torque.png` (torque against rotation, both
@@ -53,7 +53,8 @@
 #   (the annulus formula above);
 # * `torque_check`: `{formulation: {"result", "hand", "rel_diff"}}`, the first step's
 #   `result.torques["blade"]` against Σ (x × f)·e_z over the blade nodes;
-# * `newton_iterations`, `residuals`, `cuts`: `{formulation: [per step]}`;
+# * `newton_iterations`, `residuals`, `cuts`, `backtracks` (line-search halvings):
+#   `{formulation: [per step]}`;
 # * `plastic_profile`: `{"r_over_rv": bin centres, formulation: mean eps_p per bin}` over
 #   the soil at the last step, and `failure_radius_over_rv` (`{formulation: r/r_v of the
 #   profile's peak}`);
@@ -107,7 +108,7 @@ SOLVERS = {
 parser = argparse.ArgumentParser(
     description="Vane shear test (paper Fig. 5): torque against rotation for F and F-bar."
 )
-parser.add_argument("--mesh", default="coarse", help="'coarse', 'paper' or an XDMF file")
+parser.add_argument("--mesh", default="coarse", help="'coarse', 'paper', 'layered' or an XDMF file")
 parser.add_argument("--dtheta", type=float, default=5e-5, help="rotation per step (rad)")
 parser.add_argument("--steps", type=int, default=6, help="load steps")
 parser.add_argument(
@@ -127,20 +128,24 @@ parser.add_argument(
     default="child-centroid",
     help="particle rule (default: one particle at each child centroid; e.g. 'paper11')",
 )
+parser.add_argument(
+    "--max-iterations", type=int, default=40, help="Newton iterations per attempt before a cut"
+)
 parser.add_argument("--write-every", type=int, default=0, help="XDMF every k steps (0: last)")
 parser.add_argument("--no-xdmf", action="store_true", help="write no XDMF files")
 parser.add_argument("--out", type=Path, default=Path("out/vane"))
 parser.add_argument(
     "--paper",
     action="store_true",
-    help="paper-scale run: paper mesh and enough steps to plateau (overrides --mesh/--steps)",
+    help="paper-scale run: the layered paper-scale mesh and enough steps to plateau "
+    "(overrides --mesh/--steps)",
 )
-parser.add_argument("--paper-steps", type=int, default=40, help="steps of the --paper run")
+parser.add_argument("--paper-steps", type=int, default=24, help="steps of the --paper run")
 args = parser.parse_args()
 if args.paper:
-    args.mesh, args.steps = "paper", args.paper_steps
-    if args.dtheta_late is None:  # 20 steps of 5e-5 past the limit, then 1e-4 to 3e-3 rad
-        args.dtheta_late, args.late_after = 1e-4, 20
+    args.mesh, args.steps = "layered", args.paper_steps
+    if args.dtheta_late is None:  # 6 steps of 5e-5 past the limit, then 1e-4 (to 2.1e-3 rad)
+        args.dtheta_late, args.late_after = 1e-4, 6
 if args.steps < 1 or not args.dtheta > 0.0:
     parser.error("--steps must be ≥ 1 and --dtheta > 0")
 if args.dtheta_late is not None and not args.dtheta_late > 0.0:
@@ -251,6 +256,7 @@ def run(formulation: str) -> dict:
         mesh_motion=rotation,
         petsc_options=SOLVERS[args.solver],
         petsc_options_prefix=f"vane_{formulation}_",
+        max_iterations=args.max_iterations,
     )
     V = prob.V
 
@@ -303,6 +309,7 @@ def run(formulation: str) -> dict:
         "newton_iterations": [],
         "residuals": [],
         "cuts": [],
+        "backtracks": [],
         "failed": None,
     }
     if writers:
@@ -321,6 +328,7 @@ def run(formulation: str) -> dict:
         rec["newton_iterations"].append(result.iterations)
         rec["residuals"].append(result.residuals)
         rec["cuts"].append(result.cuts)
+        rec["backtracks"].append(sum(a.backtracks for a in result.attempts))
         if step == 1:
             # Σ (x × f)·e_z over the blade nodes, from the out-of-balance force.
             x = prob.grid_nodes[blade_owned] - CENTRE
@@ -335,8 +343,12 @@ def run(formulation: str) -> dict:
             f"{formulation}: step {step:3d} θ = {prob.motion.angle:.3e} rad, "
             f"T = {torque:8.4f} N m ({torque / T_lim:6.4f} T_lim), "
             f"Newton {result.iterations}, cuts {result.cuts}, "
+            f"line-search halvings {rec['backtracks'][-1]}, "
             f"residuals {' '.join(f'{r:.1e}' for r in result.residuals)}"
         )
+        for attempt in result.attempts:
+            if not attempt.converged:
+                log(f"    cut: attempt over {attempt.fraction:g} of the step: {attempt.reason}")
         k = args.write_every
         if writers and ((k > 0 and step % k == 0) or step == args.steps):
             write(prob.motion.angle)
@@ -434,6 +446,7 @@ def report(records: dict, total_time: float) -> None:
         "newton_iterations": {f: r["newton_iterations"] for f, r in records.items()},
         "residuals": {f: r["residuals"] for f, r in records.items()},
         "cuts": {f: r["cuts"] for f, r in records.items()},
+        "backtracks": {f: r["backtracks"] for f, r in records.items()},
         "plastic_profile": {
             "r_over_rv": centres.tolist(),
             **{f: r["profile"].tolist() for f, r in records.items()},

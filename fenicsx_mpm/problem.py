@@ -72,6 +72,7 @@ class NewtonHistory:
         fraction: Fraction of the load step this attempt covered.
         residuals: Normalised out-of-balance force after the predictor and each Newton solve.
         solves: Linear solves (the predictor included).
+        backtracks: Halvings of Newton corrections by the line search.
         converged: Whether the attempt converged.
         reason: Why it failed, if it did.
     """
@@ -79,6 +80,7 @@ class NewtonHistory:
     fraction: float
     residuals: list[float] = field(default_factory=list)
     solves: int = 0
+    backtracks: int = 0
     converged: bool = False
     reason: str = ""
 
@@ -129,6 +131,8 @@ class MPMProblem:
         atol: Absolute tolerance on the out-of-balance force (for load-free steps).
         max_iterations: Newton iterations per attempt.
         max_cuts: How many times a failing step may be halved.
+        max_backtracks: How many times the line search may halve a Newton correction
+            (0: full Newton steps only).
         search: Particle locator with ``locate(x, cells)`` (default: the walking search).
         on_lost: ``"raise"`` or ``"drop"`` (with a warning) for particles leaving the mesh.
         form_compiler_options: Passed to FFCx.
@@ -151,6 +155,7 @@ class MPMProblem:
         atol: float = 0.0,
         max_iterations: int = 25,
         max_cuts: int = 5,
+        max_backtracks: int = 6,
         search=None,
         on_lost: str = "raise",
         form_compiler_options: dict | None = None,
@@ -173,6 +178,9 @@ class MPMProblem:
         self.gravity = None if gravity is None else np.asarray(gravity, dtype=np.float64)
         self.rtol, self.atol = float(rtol), float(atol)
         self.max_iterations, self.max_cuts = int(max_iterations), int(max_cuts)
+        self.max_backtracks = int(max_backtracks)
+        if min(self.max_iterations, self.max_cuts, self.max_backtracks) < 0:
+            raise ValueError("max_iterations, max_cuts and max_backtracks must be ≥ 0")
         self.on_lost = on_lost
         self.step_index = 0
         self.lost_gids: list[np.ndarray] = []
@@ -425,10 +433,12 @@ class MPMProblem:
         predictor = self.comm.allreduce(bool(np.any(st.du_bc != 0.0)), op=MPI.LOR)
         du = self.forms.du.x.array
         du[:] = 0.0
+        evaluated = False  # whether st holds the stresses and residual at the current Δu
         try:
             for it in range(self.max_iterations + 2):
                 first = predictor and it == 0
-                self._evaluate(st, tangent=False)
+                if not evaluated:
+                    self._evaluate(st, tangent=False)
                 if not first:
                     rnorm, norm = self._residual_norms(st)
                     history.residuals.append(norm)
@@ -446,9 +456,12 @@ class MPMProblem:
                 if first:
                     rhs = -(st.r[:owned] + self._matvec(st.K, st.du_bc[:owned]))[st.free]
                     du[:] = st.du_bc
+                    self._update_increment(st, self._solve(st, rhs))
+                    evaluated = False
                 else:
-                    rhs = -st.r[st.free]
-                self._update_increment(st, self._solve(st, rhs))
+                    delta = self._solve(st, -st.r[st.free])
+                    history.backtracks += self._line_search(st, delta, norm)
+                    evaluated = True
                 history.solves += 1
         except _StepFailure as err:
             history.reason = str(err)
@@ -459,12 +472,47 @@ class MPMProblem:
                 st.Kff.destroy()
         self._commit(fraction, st, out)
 
-    def _update_increment(self, st: "_Step", delta: np.ndarray, max_halvings: int = 8) -> None:
+    def _line_search(self, st: "_Step", delta: np.ndarray, norm0: float) -> int:
+        """Add a Newton correction, halved until the out-of-balance force decreases.
+
+        Near a limit load the perfectly plastic tangent is nearly singular across a thin
+        band, and the full correction can overshoot so far that Newton never recovers.
+        The correction is halved while the normalised out-of-balance force is not below
+        ``norm0``, its value before the correction (at most ``self.max_backtracks`` times;
+        the last trial is kept). A correction that already reduces the force is taken
+        unchanged, so the quadratic convergence near the solution is kept. On exit ``st``
+        holds the evaluation at the new Δu.
+
+        Returns:
+            How many times the correction was halved.
+        """
+        du = self.forms.du.x.array
+        alpha = self._update_increment(st, delta)
+        halvings = 0
+        while True:
+            try:
+                self._evaluate(st, tangent=False)
+                norm = self._residual_norms(st)[1]
+            except _StepFailure:
+                if halvings >= self.max_backtracks:
+                    raise
+                norm = np.inf
+            if norm < norm0 or halvings >= self.max_backtracks:
+                return halvings
+            halvings += 1
+            alpha *= 0.5
+            du[st.free] -= alpha * delta
+            self.forms.du.x.scatter_forward()
+
+    def _update_increment(self, st: "_Step", delta: np.ndarray, max_halvings: int = 8) -> float:
         """Add a Newton correction, halving it while it would invert a child with particles.
 
         Near a limit load the plastic tangent is soft, and a full correction can fold a
         thin child inside out although the converged state is far from that; backtracking
         keeps the iterate admissible instead of failing the whole step.
+
+        Returns:
+            The fraction of ``delta`` added.
         """
         du = self.forms.du.x.array
         held = st.weight > 0
@@ -475,10 +523,11 @@ class MPMProblem:
             dF = self.forms.dF_expr.eval(self.msh, st.cells).reshape(-1, 3, 3)
             bad = bool(np.any(np.linalg.det(dF[held]) <= 0.0))
             if not self.comm.allreduce(bad, op=MPI.LOR):
-                return
+                return alpha
             alpha *= 0.5
             du[st.free] -= alpha * delta
         self.forms.du.x.scatter_forward()  # still inverted: the evaluation fails the attempt
+        return alpha
 
     def _tangent_only(self, st: "_Step") -> None:
         """Assemble the tangent from the constitutive update already stored on ``st``."""

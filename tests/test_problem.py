@@ -27,6 +27,13 @@ from fenicsx_mpm.boundary import (
 from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
+from fenicsx_mpm.meshes import (
+    VANE_BLADE,
+    VANE_BOTTOM,
+    VANE_OUTER,
+    VANE_TOP,
+    create_layered_vane_mesh,
+)
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
@@ -554,6 +561,7 @@ def test_nearly_empty_child_acts_as_an_empty_one(formulation):
             HenckyVonMises(E=E, nu=0.3, rho_y=RHO_Y),
             formulation=formulation,
             mesh_motion="follow",
+            max_backtracks=0,  # plain Newton: its cut steps do not hinge on round-off
         )
         # Compression: stable after yield (tension at finite strain softens and localises
         # from any imperfection, which would test the bifurcation, not the weights).
@@ -568,3 +576,71 @@ def test_nearly_empty_child_acts_as_an_empty_one(formulation):
         taus.append(prob.particles.tau[keep][np.argsort(prob.particles.gid[keep])])
     assert paths[0] == paths[1]  # plasticity is path dependent: the same (cut) increments
     np.testing.assert_allclose(taus[0], taus[1], atol=1e-6 * TAU_Y)
+
+
+def _thin_band_vane(max_backtracks, max_cuts=5):
+    """The vane on a small mesh with thin rings at r_v (1 488 parents), F̄, 5e-5 rad/step."""
+    msh, _, facets = create_layered_vane_mesh(
+        MPI.COMM_WORLD,
+        first_layer=0.015,
+        growth=1.4,
+        layers=5,
+        n_arc=5,
+        n_z=1,
+        inner_size=0.5,
+        outer_size=1.2,
+    )
+    dtheta = 5e-5
+    prob = MPMProblem(
+        msh,
+        create_particles(msh, "child-centroid"),
+        HenckyVonMises(E=1e8, nu=0.3, rho_y=np.sqrt(3.0) * 1e4),
+        mesh_motion=RigidRotation(axis=(0, 0, 1), centre=(0, 0, 0), angle_per_step=dtheta),
+        max_backtracks=max_backtracks,
+        max_cuts=max_cuts,
+    )
+    V = prob.V
+    prob.set_bcs(
+        [
+            fixed(V, facets.find(VANE_OUTER)),
+            fixed(
+                V,
+                np.concatenate([facets.find(VANE_TOP), facets.find(VANE_BOTTOM)]),
+                components=[2],
+            ),
+            prescribed_rotation(
+                V,
+                facets.find(VANE_BLADE),
+                axis=(0, 0, 1),
+                centre=(0, 0, 0),
+                angle_per_step=dtheta,
+                name="blade",
+            ),
+        ]
+    )
+    return prob
+
+
+def test_line_search_keeps_newton_converging_at_a_thin_plastic_band():
+    """Once the tips yield, plain Newton diverges on thin rings; the line search converges.
+
+    Step 2 (the band at the tips is plastic): full Newton corrections raise the
+    out-of-balance force from 0.1 to ~1 and the attempt fails; with the line search every
+    correction lowers it, the step converges uncut, and the last iterations are full steps
+    (quadratic convergence kept).
+    """
+    plain = _thin_band_vane(max_backtracks=0, max_cuts=0)
+    plain.solve_step()
+    with pytest.raises(ConvergenceError):
+        plain.solve_step()
+    damped = _thin_band_vane(max_backtracks=6, max_cuts=0)
+    first = damped.solve_step()
+    assert first.attempts[0].backtracks == 0  # elastic with a few yielding points: plain
+    result = damped.solve_step()
+    assert result.cuts == 0 and result.attempts[0].backtracks > 0
+    res = np.array(result.residuals)
+    assert np.all(np.diff(res) < 0.0) and res[-1] < 1e-9
+    assert res[-1] < res[-2] ** 1.5  # the last iteration is a full Newton step: superlinear
+    t_lim = 2 * np.pi * 0.05**3 * damped.materials[0].c_u
+    # Below the limit torque and the elastic rigid-cylinder line (T/θ ≤ 6.8e4 N m/rad).
+    assert 0.45 * t_lim < result.torques["blade"] < 0.5 * t_lim
