@@ -15,6 +15,9 @@
   1``. The elastic cylinder line bounds the elastic-plastic torque at every step
   (``T ≤ k_cyl θ``), F ≥ F̄ at every step (locking only stiffens), the torque grows
   monotonically, and the reported torque equals Σ (x × f)·e_z over the blade nodes.
+* **Limit torque (small layered mesh).** With thin rings of elements at ``r = r_v`` the
+  torque of F̄ levels off within 5 % of ``T_lim = 2π r_v² H c_u`` (the smallest cylinder
+  through yielded children transmits ``2π r² H c_u``), F overshoots and keeps rising.
 """
 
 import json
@@ -30,7 +33,7 @@ import pytest
 
 import dolfinx.io
 
-from fenicsx_mpm.meshes import VANE_TAGS, write_mesh_with_tags
+from fenicsx_mpm.meshes import VANE_TAGS, create_layered_vane_mesh, write_mesh_with_tags
 
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "demos" / "demo_vane_shear.py"
@@ -128,3 +131,43 @@ def test_cruciform_vane(tmp_path):
     assert np.all(TF[1:] >= TB[1:])
     assert np.all(TF <= K_CYL * theta * (1 + 1e-3))
     assert s["torque_ratio_final"]["Fbar"] == pytest.approx(TB[-1] / T_lim, rel=1e-12)
+
+
+@pytest.mark.serial
+def test_layered_vane_limit_torque(tmp_path):
+    """On thin rings at r_v, F̄ levels off within 5 % of 2π r_v² H c_u; F keeps rising.
+
+    A small layered mesh (1 488 parents, first ring of parents 0.015 r_v, one prism layer):
+    the failure surface can form in the first ring of children (0.0075 r_v thick) outside
+    the tips, where a cylinder at yield transmits 2π r² H c_u ≈ 1.02 T_lim. Locking F
+    stiffens the band and keeps rising.
+    """
+    mesh = tmp_path / "layered.xdmf"
+    write_mesh_with_tags(
+        mesh,
+        *create_layered_vane_mesh(
+            MPI.COMM_SELF,
+            first_layer=0.015,
+            growth=1.4,
+            layers=5,
+            n_arc=5,
+            n_z=1,
+            inner_size=0.5,
+            outer_size=1.2,
+        ),
+    )
+    s = run_demo(
+        tmp_path / "out",
+        *("--mesh", str(mesh), "--steps", "8", "--late-after", "4", "--dtheta-late", "1e-4"),
+    )
+    assert np.allclose(s["rotation"][-1], 6e-4, rtol=1e-12)
+    assert s["failed"] == {"F": None, "Fbar": None}
+    T_lim = s["torque_limit_analytical"]
+    TB, TF = np.array(s["torque"]["Fbar"]) / T_lim, np.array(s["torque"]["F"]) / T_lim
+    assert 1.0 < TB[-1] < 1.05  # measured 1.0225
+    assert TB[-1] - TB[-2] < 2e-3 * TB[-1]  # levelled: < 0.2 % per 1e-4 rad (0.08 %)
+    assert TF[-1] > 1.1  # measured 1.160
+    assert TF[-1] - TF[-2] > 10 * (TB[-1] - TB[-2])  # still rising (2.2 % per 1e-4 rad)
+    assert np.all(TF <= K_CYL * np.array(s["rotation"]) / T_lim * (1 + 1e-3))
+    assert s["failure_radius_over_rv"]["Fbar"] <= 1.03
+    assert s["cuts"] == {"F": [0] * 8, "Fbar": [0] * 8}
