@@ -6,8 +6,8 @@ state; a walking search locates them each load step; internal force and the
 consistent tangent are UFL forms assembled by DOLFINx into PETSc.
 
 Data flows one way: mesh → particles (:mod:`generation`) → search → constitutive
-update (:mod:`materials`) → assembly (:mod:`forms`) → solve (:mod:`problem`) →
-particle update → output (:mod:`projection`, :mod:`io`).
+update (:mod:`materials`) → assembly (:mod:`forms`) → Newton (:mod:`problem`, linear
+solves in :mod:`linear_solver`) → particle update → output (:mod:`projection`, :mod:`io`).
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -1,4 +1,4 @@
-"""The load-step driver: full Newton with the consistent tangent, step cutting, mesh motion.
+"""The load-step driver: Newton with the consistent tangent, line search, step cutting.
 
 One load step of implicit quasi-static MPM:
 
@@ -8,7 +8,8 @@ One load step of implicit quasi-static MPM:
    particle, particle sums per child into quadrature coefficients, internal
    force and tangent assembled by DOLFINx, a PETSc solve on the free DOFs
    (active DOFs, i.e. nodes of cells holding particles, minus constrained
-   ones);
+   ones; :mod:`fenicsx_mpm.linear_solver`), each correction halved while it
+   does not reduce the out-of-balance force;
 3. on convergence the particle state, positions and the grid are updated at
    once; a step that fails is cut in halves (bounded), and a step that still
    fails raises :class:`ConvergenceError` with the last converged state intact.
@@ -31,6 +32,7 @@ import dolfinx.la
 
 from fenicsx_mpm.boundary import DisplacementBC
 from fenicsx_mpm.forms import StepForms, create_step_forms
+from fenicsx_mpm.linear_solver import FreeDofSolver, LinearSolveError
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
 from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion
 from fenicsx_mpm.particles import ParticleSet
@@ -38,12 +40,6 @@ from fenicsx_mpm.search import create_search
 from fenicsx_mpm.subdivision import CHILD_NODES, check_parent_mesh, locate_child
 
 __all__ = ["ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
-
-_DEFAULT_PETSC_OPTIONS = {
-    "ksp_type": "preonly",
-    "pc_type": "lu",
-    "pc_factor_mat_solver_type": "mumps",
-}
 
 
 class ConvergenceError(RuntimeError):
@@ -209,17 +205,8 @@ class MPMProblem:
         self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
         self.set_bcs(bcs)
 
-        opts = dict(_DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
-        self.ksp = PETSc.KSP().create(self.comm)
-        self.ksp.setOptionsPrefix(petsc_options_prefix)
-        db = PETSc.Options()
-        db.prefixPush(petsc_options_prefix)
-        for k, v in opts.items():
-            db[k] = v
-        db.prefixPop()
-        self.ksp.setFromOptions()
-        self._operator_size = None
-        self._near_nullspace = opts.get("pc_type") == "gamg"
+        self.linear_solver = FreeDofSolver(self.comm, petsc_options, petsc_options_prefix)
+        self.ksp = self.linear_solver.ksp
 
         if search is None and self.motion != "follow":
             search = create_search(msh)
@@ -372,7 +359,6 @@ class MPMProblem:
         np.add.at(st.weight, st.slot, p.volume)  # particle volume held by each active child
         self._set_quadrature(sf.w, st.cells, st.weight[:, None] / st.vol_child)
         st.K = dolfinx.fem.petsc.create_matrix(st.forms["tangent"])
-        st.Kff = None
         return st
 
     def _evaluate(self, st: "_Step", *, tangent: bool) -> None:
@@ -468,8 +454,7 @@ class MPMProblem:
             raise
         finally:
             st.K.destroy()
-            if st.Kff is not None:
-                st.Kff.destroy()
+            self.linear_solver.release()
         self._commit(fraction, st, out)
 
     def _line_search(self, st: "_Step", delta: np.ndarray, norm0: float) -> int:
@@ -636,52 +621,12 @@ class MPMProblem:
         return out
 
     def _solve(self, st: "_Step", rhs: np.ndarray) -> np.ndarray:
-        """Solve on the free DOFs.
-
-        Within a step the sub-matrix is refilled in place, so the factorisation keeps
-        its symbolic analysis (same pattern) between Newton iterations.
-        """
-        if st.Kff is None:
-            st.Kff = st.K.createSubMatrix(st.is_free, st.is_free)
-            if self._near_nullspace:
-                st.Kff.setNearNullSpace(self._rigid_body_modes(st.Kff, st.free))
-            if self._operator_size not in (None, st.Kff.getSizes()):
-                self.ksp.reset()  # the active DOFs changed: PETSc cannot resize a used KSP
-            self._operator_size = st.Kff.getSizes()
-        else:
-            st.K.createSubMatrix(st.is_free, st.is_free, submat=st.Kff)
-        self.ksp.setOperators(st.Kff)
-        b = st.Kff.createVecRight()
-        b.array[:] = rhs
-        x = st.Kff.createVecLeft()
-        self.ksp.solve(b, x)
-        reason = self.ksp.getConvergedReason()
-        out = x.array.copy()
-        b.destroy()
-        x.destroy()
-        if reason < 0:
-            raise _StepFailure(f"linear solver failed (PETSc reason {reason})")
-        return out
-
-    def _rigid_body_modes(self, Kff: PETSc.Mat, free_local: np.ndarray) -> PETSc.NullSpace:
-        x = self.grid_nodes[free_local // 3]
-        comp = free_local % 3
-        basis = np.zeros((6, free_local.size))
-        for k in range(3):
-            basis[k, comp == k] = 1.0
-        for k, (i, j) in enumerate([(1, 2), (2, 0), (0, 1)]):  # rotations ω × x
-            basis[3 + k, comp == i] = -x[comp == i, j]
-            basis[3 + k, comp == j] = x[comp == j, i]
-        for k in range(6):  # modified Gram–Schmidt across ranks
-            for m in range(k):
-                basis[k] -= self.comm.allreduce(float(basis[k] @ basis[m])) * basis[m]
-            basis[k] /= np.sqrt(self.comm.allreduce(float(basis[k] @ basis[k])))
-        modes = []
-        for a in basis:
-            v = Kff.createVecLeft()
-            v.array[:] = a
-            modes.append(v)
-        return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
+        """Solve with the tangent on the free DOFs (its block refilled in place)."""
+        self.linear_solver.set_operator(st.K, st.is_free, st.free, self.grid_nodes)
+        try:
+            return self.linear_solver.solve(rhs)
+        except LinearSolveError as err:
+            raise _StepFailure(str(err)) from err
 
     def _commit(self, fraction: float, st: "_Step", out: dict):
         """Take the converged increment: particle state, positions, grid, search."""
@@ -770,7 +715,6 @@ class _Step:
     vol_child: np.ndarray
     weight: np.ndarray
     K: PETSc.Mat
-    Kff: PETSc.Mat | None
     dFp: np.ndarray
     update: dict
     b: np.ndarray

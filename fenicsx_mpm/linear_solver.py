@@ -1,0 +1,122 @@
+"""The linear solves of a Newton step, on the free DOFs only (PETSc KSP).
+
+A load step assembles the tangent on all DOFs; only the free ones (nodes of children
+holding particles, minus constrained components) are unknowns. :class:`FreeDofSolver`
+extracts that sub-matrix once per (sub)step and refills it in place at every Newton
+iteration, so a direct factorisation keeps its symbolic analysis (same pattern) within
+the step. MUMPS LU is the default; with ``pc_type = gamg`` the six rigid-body modes of the
+free nodes are given as the near-nullspace.
+"""
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+__all__ = ["DEFAULT_PETSC_OPTIONS", "FreeDofSolver", "LinearSolveError"]
+
+DEFAULT_PETSC_OPTIONS: dict[str, str] = {
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+}
+"""Options of the default solver: MUMPS LU."""
+
+
+class LinearSolveError(RuntimeError):
+    """The KSP did not converge (a negative PETSc converged reason)."""
+
+
+class FreeDofSolver:
+    """Solves ``K_ff δ = b`` on the free DOFs of the current (sub)step.
+
+    Args:
+        comm: Communicator of the problem.
+        petsc_options: PETSc options (default :data:`DEFAULT_PETSC_OPTIONS`).
+        prefix: Options prefix of the KSP.
+    """
+
+    def __init__(self, comm: MPI.Comm, petsc_options: dict | None = None, prefix: str = "mpm_"):
+        self.comm = comm
+        opts = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
+        self.ksp = PETSc.KSP().create(comm)
+        self.ksp.setOptionsPrefix(prefix)
+        db = PETSc.Options()
+        db.prefixPush(prefix)
+        for k, v in opts.items():
+            db[k] = v
+        db.prefixPop()
+        self.ksp.setFromOptions()
+        self._near_nullspace = opts.get("pc_type") == "gamg"
+        self._operator_size = None
+        self._Kff: PETSc.Mat | None = None
+
+    def set_operator(
+        self, K: PETSc.Mat, is_free: PETSc.IS, free_local: np.ndarray, nodes: np.ndarray
+    ) -> None:
+        """Take the free-DOF block of ``K`` as the operator.
+
+        The first call after :meth:`release` extracts the sub-matrix; later calls refill it
+        in place (``K``'s pattern and ``is_free`` must be the same).
+
+        Args:
+            K: Tangent on all DOFs.
+            is_free: Global indices of the owned free DOFs.
+            free_local: Their local indices (DOF = 3 node + component).
+            nodes: Current coordinates of the local nodes, ``shape=(num_nodes, 3)`` (for the
+                rigid-body modes).
+        """
+        if self._Kff is None:
+            self._Kff = K.createSubMatrix(is_free, is_free)
+            if self._near_nullspace:
+                self._Kff.setNearNullSpace(self._rigid_body_modes(free_local, nodes))
+            if self._operator_size not in (None, self._Kff.getSizes()):
+                self.ksp.reset()  # the active DOFs changed: PETSc cannot resize a used KSP
+            self._operator_size = self._Kff.getSizes()
+        else:
+            K.createSubMatrix(is_free, is_free, submat=self._Kff)
+        self.ksp.setOperators(self._Kff)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """Solve with the current operator; ``rhs`` on the owned free DOFs.
+
+        Raises:
+            LinearSolveError: If the KSP diverged.
+        """
+        b = self._Kff.createVecRight()
+        b.array[:] = rhs
+        x = self._Kff.createVecLeft()
+        self.ksp.solve(b, x)
+        reason = self.ksp.getConvergedReason()
+        out = x.array.copy()
+        b.destroy()
+        x.destroy()
+        if reason < 0:
+            raise LinearSolveError(f"linear solver failed (PETSc reason {reason})")
+        return out
+
+    def release(self) -> None:
+        """Free the operator at the end of a (sub)step attempt."""
+        if self._Kff is not None:
+            self._Kff.destroy()
+            self._Kff = None
+
+    def _rigid_body_modes(self, free_local: np.ndarray, nodes: np.ndarray) -> PETSc.NullSpace:
+        x = nodes[free_local // 3]
+        comp = free_local % 3
+        basis = np.zeros((6, free_local.size))
+        for k in range(3):
+            basis[k, comp == k] = 1.0
+        for k, (i, j) in enumerate([(1, 2), (2, 0), (0, 1)]):  # rotations ω × x
+            basis[3 + k, comp == i] = -x[comp == i, j]
+            basis[3 + k, comp == j] = x[comp == j, i]
+        for k in range(6):  # modified Gram–Schmidt across ranks
+            for m in range(k):
+                basis[k] -= self.comm.allreduce(float(basis[k] @ basis[m])) * basis[m]
+            basis[k] /= np.sqrt(self.comm.allreduce(float(basis[k] @ basis[k])))
+        modes = []
+        for a in basis:
+            v = self._Kff.createVecLeft()
+            v.array[:] = a
+            modes.append(v)
+        return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
