@@ -330,6 +330,13 @@ def _generate(comm: MPI.Comm, rank: int, verbose: bool, build):
     return data.mesh, data.cell_tags, data.facet_tags
 
 
+def _band_thickness(r_v: float, first_layer: float, growth: float, layers: int) -> float:
+    """Radial thickness of the structured band: ``layers`` rings growing by ``growth``."""
+    if growth == 1.0:
+        return first_layer * r_v * layers
+    return first_layer * r_v * (growth**layers - 1) / (growth - 1)
+
+
 def _build_layered_vane_model(
     gmsh,
     r_v: float,
@@ -346,10 +353,7 @@ def _build_layered_vane_model(
     half, radius, height = 0.05 * r_v, 3.0 * r_v, r_v
     geo = gmsh.model.geo
     r_tip = float(np.hypot(r_v, half))  # radius of the blade's tip corners
-    band = first_layer * r_v * (layers if growth == 1.0 else (growth**layers - 1) / (growth - 1))
-    r_band = r_tip + band
-    if r_band >= 0.9 * radius:
-        raise ValueError(f"create_layered_vane_mesh: the band reaches r = {r_band / r_v:.2f} r_v")
+    r_band = r_tip + _band_thickness(r_v, first_layer, growth, layers)
     h_in, h_out = inner_size * r_v, outer_size * r_v
     h_band = 2 * np.pi * r_band / (4 * (n_arc + n_tip))  # spacing along the band's outer arc
 
@@ -474,6 +478,9 @@ def create_layered_vane_mesh(
         raise ValueError("create_layered_vane_mesh: layers, n_arc, n_tip, n_z must be ≥ 1")
     if not growth >= 1.0:
         raise ValueError(f"create_layered_vane_mesh: growth must be ≥ 1, got {growth}")
+    r_band = float(np.hypot(r_v, 0.05 * r_v)) + _band_thickness(r_v, first_layer, growth, layers)
+    if r_band >= 2.7 * r_v:  # checked on every rank, before gmsh runs on one
+        raise ValueError(f"create_layered_vane_mesh: the band reaches r = {r_band / r_v:.2f} r_v")
     return _generate(
         comm,
         rank,
