@@ -85,10 +85,21 @@ VANE_SIZES: dict[str, float] = {"coarse": 1.4, "paper": 0.805}
 
 VANE_LAYERED: dict[str, dict] = {
     "layered": {"first_layer": 0.015, "growth": 1.25, "layers": 8, "n_arc": 12, "n_z": 2},
+    "layered-small": {
+        "first_layer": 0.015,
+        "growth": 1.4,
+        "layers": 5,
+        "n_arc": 5,
+        "n_z": 1,
+        "inner_size": 0.5,
+        "outer_size": 1.2,
+    },
 }
 """Parameters of :func:`create_layered_vane_mesh` for the named layered meshes:
-``layered`` (≈ 11 400 parents ≈ 91 400 linear tetrahedra, the paper's scale, with a first
-layer of parents 0.015 r_v thick at ``r = r_v``)."""
+``layered`` (11 424 parents = 91 392 linear tetrahedra, the paper's scale, with a first
+layer of parents 0.015 r_v thick at ``r = r_v``) and ``layered-small`` (1 488 parents, one
+prism layer: the same first layer with coarse elements elsewhere, for quick runs and
+tests; not committed, generated in 0.1 s)."""
 
 
 def _tet_element():
@@ -330,17 +341,10 @@ def _generate(comm: MPI.Comm, rank: int, verbose: bool, build):
     return data.mesh, data.cell_tags, data.facet_tags
 
 
-def _band_thickness(r_v: float, first_layer: float, growth: float, layers: int) -> float:
-    """Radial thickness of the structured band: ``layers`` rings growing by ``growth``."""
-    if growth == 1.0:
-        return first_layer * r_v * layers
-    return first_layer * r_v * (growth**layers - 1) / (growth - 1)
-
-
 def _build_layered_vane_model(
     gmsh,
     r_v: float,
-    first_layer: float,
+    r_band: float,
     growth: float,
     layers: int,
     n_arc: int,
@@ -349,11 +353,10 @@ def _build_layered_vane_model(
     inner_size: float,
     outer_size: float,
 ):
-    """Add the layered vane model: a 2D section with a structured band, extruded in z."""
+    """Add the layered vane model: a 2D section with a band ``r_tip ≤ r ≤ r_band``, extruded."""
     half, radius, height = 0.05 * r_v, 3.0 * r_v, r_v
     geo = gmsh.model.geo
     r_tip = float(np.hypot(r_v, half))  # radius of the blade's tip corners
-    r_band = r_tip + _band_thickness(r_v, first_layer, growth, layers)
     h_in, h_out = inner_size * r_v, outer_size * r_v
     h_band = 2 * np.pi * r_band / (4 * (n_arc + n_tip))  # spacing along the band's outer arc
 
@@ -478,7 +481,8 @@ def create_layered_vane_mesh(
         raise ValueError("create_layered_vane_mesh: layers, n_arc, n_tip, n_z must be ≥ 1")
     if not growth >= 1.0:
         raise ValueError(f"create_layered_vane_mesh: growth must be ≥ 1, got {growth}")
-    r_band = float(np.hypot(r_v, 0.05 * r_v)) + _band_thickness(r_v, first_layer, growth, layers)
+    rings = layers if growth == 1.0 else (growth**layers - 1) / (growth - 1)
+    r_band = float(np.hypot(r_v, 0.05 * r_v)) + first_layer * r_v * rings  # band's outer radius
     if r_band >= 2.7 * r_v:  # checked on every rank, before gmsh runs on one
         raise ValueError(f"create_layered_vane_mesh: the band reaches r = {r_band / r_v:.2f} r_v")
     return _generate(
@@ -486,7 +490,7 @@ def create_layered_vane_mesh(
         rank,
         verbose,
         lambda gmsh: _build_layered_vane_model(
-            gmsh, r_v, first_layer, growth, layers, n_arc, n_tip, n_z, inner_size, outer_size
+            gmsh, r_v, r_band, growth, layers, n_arc, n_tip, n_z, inner_size, outer_size
         ),
     )
 
@@ -546,7 +550,7 @@ def load_vane_mesh(
 
     Args:
         comm: Communicator of the mesh.
-        name: ``"coarse"``, ``"paper"`` or ``"layered"`` (the files
+        name: ``"coarse"``, ``"paper"``, ``"layered"`` or ``"layered-small"`` (the files
             ``meshes/vane_<name>.xdmf``), or the
             path of an XDMF file written by :func:`write_mesh_with_tags`.
         generate: For a named mesh whose file is missing, generate it with gmsh (and try to

@@ -206,7 +206,6 @@ class MPMProblem:
         self.set_bcs(bcs)
 
         self.linear_solver = FreeDofSolver(self.comm, petsc_options, petsc_options_prefix)
-        self.ksp = self.linear_solver.ksp
 
         if search is None and self.motion != "follow":
             search = create_search(msh)

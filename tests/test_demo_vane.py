@@ -33,7 +33,7 @@ import pytest
 
 import dolfinx.io
 
-from fenicsx_mpm.meshes import VANE_TAGS, create_layered_vane_mesh, write_mesh_with_tags
+from fenicsx_mpm.meshes import VANE_TAGS, create_named_vane_mesh, write_mesh_with_tags
 
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "demos" / "demo_vane_shear.py"
@@ -137,25 +137,14 @@ def test_cruciform_vane(tmp_path):
 def test_layered_vane_limit_torque(tmp_path):
     """On thin rings at r_v, F̄ levels off within 5 % of 2π r_v² H c_u; F keeps rising.
 
-    A small layered mesh (1 488 parents, first ring of parents 0.015 r_v, one prism layer):
+    The ``layered-small`` mesh (1 488 parents, first ring of parents 0.015 r_v, one prism
+    layer):
     the failure surface can form in the first ring of children (0.0075 r_v thick) outside
     the tips, where a cylinder at yield transmits 2π r² H c_u ≈ 1.02 T_lim. Locking F
     stiffens the band and keeps rising.
     """
     mesh = tmp_path / "layered.xdmf"
-    write_mesh_with_tags(
-        mesh,
-        *create_layered_vane_mesh(
-            MPI.COMM_SELF,
-            first_layer=0.015,
-            growth=1.4,
-            layers=5,
-            n_arc=5,
-            n_z=1,
-            inner_size=0.5,
-            outer_size=1.2,
-        ),
-    )
+    write_mesh_with_tags(mesh, *create_named_vane_mesh(MPI.COMM_SELF, "layered-small"))
     s = run_demo(
         tmp_path / "out",
         *("--mesh", str(mesh), "--steps", "8", "--late-after", "4", "--dtheta-late", "1e-4"),

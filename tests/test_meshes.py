@@ -167,9 +167,9 @@ def corner_ray_radii(msh, r_v=0.05):
     return np.unique(np.round(radii / r_v, 10))
 
 
-@pytest.mark.parametrize("name", sorted(VANE_LAYERED))
-def test_vane_layered_committed(name):
+def test_vane_layered_committed():
     """The committed layered mesh: the vane geometry, paper scale, and its rings at r_v."""
+    name = "layered"
     msh, cell_tags, facet_tags = load_vane_mesh(MPI.COMM_WORLD, name, generate=False)
     assert 10_000 <= msh.topology.index_map(3).size_global <= 13_000  # paper: 95 456 / 8
     check_vane(msh, cell_tags, facet_tags)

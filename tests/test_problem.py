@@ -32,7 +32,7 @@ from fenicsx_mpm.meshes import (
     VANE_BOTTOM,
     VANE_OUTER,
     VANE_TOP,
-    create_layered_vane_mesh,
+    create_named_vane_mesh,
 )
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import RigidRotation
@@ -448,7 +448,7 @@ def test_iterative_solver_with_near_nullspace_matches_direct():
         prob.set_bcs(_stretch_bcs(prob.V, msh, 0.3))
         result = prob.solve_step()
         assert result.residuals[-1] < 1e-9
-        assert prob.ksp.getPC().getType() == ("lu" if opts is None else "gamg")
+        assert prob.linear_solver.ksp.getPC().getType() == ("lu" if opts is None else "gamg")
         steps[name] = prob.particles.x
     np.testing.assert_allclose(steps["iterative"], steps["direct"], atol=1e-9)
 
@@ -580,16 +580,7 @@ def test_nearly_empty_child_acts_as_an_empty_one(formulation):
 
 def _thin_band_vane(max_backtracks, max_cuts=5):
     """The vane on a small mesh with thin rings at r_v (1 488 parents), F̄, 5e-5 rad/step."""
-    msh, _, facets = create_layered_vane_mesh(
-        MPI.COMM_WORLD,
-        first_layer=0.015,
-        growth=1.4,
-        layers=5,
-        n_arc=5,
-        n_z=1,
-        inner_size=0.5,
-        outer_size=1.2,
-    )
+    msh, _, facets = create_named_vane_mesh(MPI.COMM_WORLD, "layered-small")
     dtheta = 5e-5
     prob = MPMProblem(
         msh,
