@@ -47,9 +47,19 @@ class FreeDofSolver:
             db[k] = v
         db.prefixPop()
         self.ksp.setFromOptions()
-        self._near_nullspace = opts.get("pc_type") == "gamg"
+        # Like DOLFINx's problems: the options are this solver's, not the next one's.
+        db.prefixPush(prefix)
+        for k in opts:
+            del db[k]
+        db.prefixPop()
+        # The rigid-body modes go to the preconditioner actually in use (options given
+        # under the prefix on the command line count too).
+        self._near_nullspace = self.ksp.getPC().getType() == PETSc.PC.Type.GAMG
         self._operator_size = None
         self._Kff: PETSc.Mat | None = None
+        self._b = self._x = None
+        self.solves = 0  # solves so far, and their Krylov iterations
+        self.ksp_iterations = 0
 
     def set_operator(
         self, K: PETSc.Mat, is_free: PETSc.IS, free_local: np.ndarray, nodes: np.ndarray
@@ -68,6 +78,7 @@ class FreeDofSolver:
         """
         if self._Kff is None:
             self._Kff = K.createSubMatrix(is_free, is_free)
+            self._x, self._b = self._Kff.createVecs()
             if self._near_nullspace:
                 self._Kff.setNearNullSpace(self._rigid_body_modes(free_local, nodes))
             if self._operator_size not in (None, self._Kff.getSizes()):
@@ -83,14 +94,12 @@ class FreeDofSolver:
         Raises:
             LinearSolveError: If the KSP diverged.
         """
-        b = self._Kff.createVecRight()
-        b.array[:] = rhs
-        x = self._Kff.createVecLeft()
-        self.ksp.solve(b, x)
+        self._b.array[:] = rhs
+        self.ksp.solve(self._b, self._x)
         reason = self.ksp.getConvergedReason()
-        out = x.array.copy()
-        b.destroy()
-        x.destroy()
+        self.solves += 1
+        self.ksp_iterations += self.ksp.getIterationNumber()
+        out = self._x.array.copy()
         if reason < 0:
             raise LinearSolveError(f"linear solver failed (PETSc reason {reason})")
         return out
@@ -98,8 +107,9 @@ class FreeDofSolver:
     def release(self) -> None:
         """Free the operator at the end of a (sub)step attempt."""
         if self._Kff is not None:
-            self._Kff.destroy()
-            self._Kff = None
+            for obj in (self._Kff, self._b, self._x):
+                obj.destroy()
+            self._Kff = self._b = self._x = None
 
     def _rigid_body_modes(self, free_local: np.ndarray, nodes: np.ndarray) -> PETSc.NullSpace:
         x = nodes[free_local // 3]

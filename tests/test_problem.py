@@ -124,11 +124,12 @@ def test_taylor_tangent_distorted_partly_filled_plastic(formulation):
     assert errors[0] < 5e-2 * first, (errors, first)  # remainder ≪ first-order term
     assert np.all(rates > 1.9), (rates, errors)
     # The check is meaningful only if the increment makes particles plastic.
-    st = prob._begin(1.0)
+    system = prob._system(1.0)
     prob.forms.du.x.array[:] = du0
-    prob._evaluate(st, tangent=False)
+    system.evaluate()
     prob.forms.du.x.array[:] = 0.0
-    tau = st.update["tau"]
+    tau = system.update["tau"]
+    system.destroy()
     dev = tau - np.trace(tau, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3
     rho = np.linalg.norm(dev, axis=(1, 2))
     plastic = msh.comm.allreduce(int(np.sum(np.isclose(rho, RHO_Y, rtol=1e-9))), op=MPI.SUM)

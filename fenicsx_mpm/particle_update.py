@@ -1,0 +1,113 @@
+"""The commit of a converged (sub)step: reactions, particle state, positions, new cells.
+
+Nothing here changes the problem until every check has passed: particles that left the
+mesh are found (and reported, or dropped) before any particle field is overwritten.
+"""
+
+import warnings
+from collections.abc import Sequence
+
+from mpi4py import MPI
+
+import numpy as np
+
+from fenicsx_mpm.boundary import DisplacementBC
+from fenicsx_mpm.migration import LostParticlesError
+from fenicsx_mpm.particles import ParticleSet
+from fenicsx_mpm.search import RigidMotion
+from fenicsx_mpm.subdivision import locate_child
+
+__all__ = ["boundary_reactions", "update_particles"]
+
+
+def boundary_reactions(
+    bcs: Sequence[DisplacementBC],
+    force: np.ndarray,
+    x_nodes: np.ndarray,
+    num_owned_nodes: int,
+    comm: MPI.Comm,
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Reaction force on every boundary condition, and torque on every rotation condition.
+
+    Args:
+        bcs: The boundary conditions.
+        force: Out-of-balance force on the local DOFs (the reactions at constrained DOFs).
+        x_nodes: Node positions at the end of the step, ``shape=(num_nodes, 3)``.
+        num_owned_nodes: Owned nodes of this rank (ghosts are counted by their owners).
+        comm: Communicator.
+
+    Returns:
+        ``(reactions, torques)`` by condition name.
+    """
+    rn = force.reshape(-1, 3)
+    reactions, torques = {}, {}
+    for bc in bcs:
+        nodes = bc.nodes[bc.nodes < num_owned_nodes]
+        reactions[bc.name] = comm.allreduce(rn[nodes].sum(axis=0), op=MPI.SUM)
+        if bc.axis is not None:
+            arm = x_nodes[nodes] - bc.centre
+            torque = float(np.sum(np.cross(arm, rn[nodes]) @ bc.axis))
+            torques[bc.name] = comm.allreduce(torque, op=MPI.SUM)
+    return reactions, torques
+
+
+def update_particles(
+    p: ParticleSet,
+    state: dict,
+    displacement: np.ndarray,
+    *,
+    search,
+    frame: RigidMotion | None,
+    on_lost: str,
+    comm: MPI.Comm,
+    timings,
+) -> tuple[ParticleSet, np.ndarray, object]:
+    """Move the particles by the converged increment and take their new state.
+
+    Args:
+        p: Particles at the start of the step (updated in place, or a subset returned).
+        state: Converged update in particle order: ``tau``, ``be``, ``eps_p``, ``dFp`` (ΔF̄).
+        displacement: Increment at the particles, ``shape=(n, 3)``.
+        search: Locator with ``locate(x, cells)``, or ``None`` for a grid that follows the
+            body (particles keep their cell and reference coordinates).
+        frame: The grid's rigid motion at the end of the step (search in its frame), or
+            ``None``.
+        on_lost: ``"raise"`` or ``"drop"`` for particles that left the mesh.
+        comm: Communicator.
+        timings: Where the search time is added.
+
+    Returns:
+        The particles, the global ids of those dropped on this rank (``None`` if no rank
+        dropped any), and the search result (or ``None``).
+
+    Raises:
+        LostParticlesError: If particles left the mesh and ``on_lost == "raise"``; nothing
+            has been changed then.
+    """
+    x_new = p.x + displacement
+    F_new = state["dFp"] @ p.F
+    lost = np.zeros(len(p), dtype=bool)
+    result, dropped = None, None
+    if search is not None:
+        with timings.measure("search"):
+            result = search.locate(x_new if frame is None else frame.to_mesh_frame(x_new), p.cell)
+        lost[result.lost] = True
+        nlost = comm.allreduce(int(lost.sum()), op=MPI.SUM)
+        if nlost and on_lost == "raise":  # before anything is committed
+            gids = np.concatenate(comm.allgather(p.gid[lost]))
+            raise LostParticlesError(np.sort(gids))
+        if nlost:
+            warnings.warn(f"dropping {nlost} particles that left the mesh", stacklevel=4)
+            dropped = p.gid[lost].copy()
+
+    p.x, p.F = x_new, F_new
+    p.be, p.tau, p.eps_p = state["be"], state["tau"], state["eps_p"]
+    p.volume = np.linalg.det(F_new) * p.volume0
+    if result is not None:
+        p.cell, p.xi = np.asarray(result.cells, dtype=np.int32), np.asarray(result.xi)
+        inside = p.cell >= 0
+        p.child = np.full(len(p), -1, dtype=np.int32)
+        p.child[inside] = locate_child(p.xi[inside])
+    if np.any(lost):
+        p = p.take(~lost)
+    return p, dropped, result

@@ -1,0 +1,377 @@
+"""The discrete system of one load (sub)step: kinematics, particle sums, residual, tangent.
+
+A :class:`StepSystem` is built at the start of a (sub)step from the particles where they
+are and lives until the step is committed or abandoned. At a trial increment Δu it
+evaluates, in order:
+
+1. ΔF at the 8 child points of every active parent (a compiled expression), and for F̄
+   the patch average ΔJ̄ weighted by the particle volume each child holds, so
+   ΔF̄ = (ΔJ̄/ΔJ)^{1/3} ΔF (the numpy half of F̄);
+2. the return map at every particle (:mod:`fenicsx_mpm.materials`);
+3. the particle sums per child (Σ V₀ τ and Σ V₀ ∂τ/∂ΔF̄) as sorted segment sums, written
+   into the forms' quadrature coefficients;
+4. the internal force (residual form) and, on request, the tangent K_loc with the F̄
+   condensation C D⁻¹ B (the form half of F̄).
+
+Particles are kept in the order of their child within the step (sorted once), so the
+return map reads and writes contiguous segments and the child sums need no scatter-add.
+Every PETSc object of the step (tangent, F̄ blocks, work vectors) is created once here and
+refilled in place at each Newton iteration.
+"""
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+import basix
+import dolfinx
+import dolfinx.fem
+import dolfinx.fem.petsc
+import dolfinx.la
+
+from fenicsx_mpm.forms import StepForms
+from fenicsx_mpm.particles import ParticleSet
+from fenicsx_mpm.subdivision import CHILD_NODES
+from fenicsx_mpm.timing import Timings
+
+__all__ = ["ChildSums", "StepFailure", "StepSystem"]
+
+_ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
+
+
+class StepFailure(Exception):
+    """An attempt at a (sub)step failed (inverted child, non-finite state, failed solve)."""
+
+
+class ChildSums:
+    """Sums of per-particle values over the particles of each active child.
+
+    Args:
+        slot: Active child of each particle (``8 × position of its parent among the active
+            cells + child``), ``shape=(n,)``.
+        num_slots: Number of active children (8 per active parent).
+
+    Attributes:
+        order: Permutation that sorts the particles by ``slot`` (stable).
+    """
+
+    def __init__(self, slot: np.ndarray, num_slots: int):
+        self.order = np.argsort(slot, kind="stable")
+        s = slot[self.order]
+        self.starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]]) if s.size else s
+        self.slots = s[self.starts]
+        self.num_slots = num_slots
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        """Per-child sums of ``values`` (sorted order, ``shape=(n, k)``), ``(num_slots, k)``."""
+        out = np.zeros((self.num_slots, values.shape[1]))
+        if values.shape[0]:
+            out[self.slots] = np.add.reduceat(values, self.starts, axis=0)
+        return out
+
+
+class StepSystem:
+    """Residual and tangent of a (sub)step at the current increment ``forms.du``.
+
+    Args:
+        forms: The compiled forms of the problem (``forms.du`` is the Newton iterate).
+        particles: The particles at the start of the step.
+        materials: Material by id.
+        constrained_owned: Mask of constrained owned DOFs, ``shape=(num_owned_nodes * 3,)``.
+        du_bc: Prescribed increments on the local DOFs (0 elsewhere).
+        bc_dofs: Local DOFs (owned and ghost) of every boundary condition.
+        child_volume0: Initial volume of the children of each local cell, ``shape=(ncells,)``.
+        grid_nodes: Grid nodes at the start of the step, ``shape=(num_nodes, 3)``.
+        gravity: Body force per unit mass, or ``None``.
+        timings: Where the time of each part is added.
+
+    Attributes:
+        cells: Active parents (holding particles), sorted.
+        free: Owned free DOFs (active, unconstrained), local indices.
+        active: Mask of owned active DOFs.
+        is_free: The free DOFs as a PETSc index set (global numbering).
+        N: Basis of the P1-iso-P2 element at the particles, ``shape=(n, 10)``.
+        K: Tangent on all DOFs (refilled by :meth:`assemble_tangent`).
+        b: Internal force at the current Δu (local DOFs, ghosts accumulated).
+        r: Out-of-balance force b − f_ext.
+    """
+
+    def __init__(
+        self,
+        forms: StepForms,
+        particles: ParticleSet,
+        materials: dict,
+        *,
+        constrained_owned: np.ndarray,
+        du_bc: np.ndarray,
+        bc_dofs: np.ndarray,
+        child_volume0: np.ndarray,
+        grid_nodes: np.ndarray,
+        gravity: np.ndarray | None,
+        timings: Timings,
+    ):
+        self.forms, self.particles, self.materials = forms, particles, materials
+        self.msh, self.V = forms.V.mesh, forms.V
+        self.comm = self.msh.comm
+        self.timings = timings
+        self.du_bc, self.bc_dofs, self.grid_nodes = du_bc, bc_dofs, grid_nodes
+        imap = self.V.dofmap.index_map
+        self.num_owned = imap.size_local * 3
+        p = particles
+        self.cells = np.unique(p.cell).astype(np.int32)
+        slot = np.searchsorted(self.cells, p.cell) * 8 + p.child
+        self.sums = ChildSums(slot, self.cells.size * 8)
+        order = self.sums.order
+        self.slot = slot[order]
+        # Start-of-step state in child order (fixed within the step).
+        self._be_n, self._eps_p_n = p.be[order], p.eps_p[order]
+        self._volume0 = p.volume0[order, None]
+        self._material = p.material[order]
+        self.compiled = {name: forms.create(name, self.cells) for name in forms.compiled}
+        self.free, self.active = self._free_dofs(constrained_owned)
+        self.is_free = PETSc.IS().createGeneral(
+            (imap.local_range[0] * 3 + self.free).astype(PETSc.IntType), comm=self.comm
+        )
+        self._ghosted = dolfinx.la.vector(imap, 3)
+        self.N = _ISO.tabulate(0, p.xi)[0, :, :, 0]
+        self.fext = self._external_force(gravity)
+        self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
+        self.weight = self.sums(p.volume[order, None])[:, 0]  # particle volume per child
+        self._held = self.weight > 0
+        _set_quadrature(forms.w, self.cells, self.weight[:, None] / self.vol_child)
+        self.K = dolfinx.fem.petsc.create_matrix(self.compiled["tangent"])
+        self._fbar_blocks = None
+        if forms.fbar:
+            C = dolfinx.fem.petsc.create_matrix(self.compiled["coupling"])
+            B = dolfinx.fem.petsc.create_matrix(self.compiled["patch_gradient"])
+            D = dolfinx.fem.petsc.assemble_vector(self.compiled["patch_weight"])  # Σ W, fixed
+            D.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            with D.localForm() as d:
+                d.array[:] = np.divide(1.0, d.array, out=np.zeros_like(d.array), where=d.array != 0)
+            self._fbar_blocks = [C, B, D, None]
+        self._x, self._y = self.K.createVecs()
+        self._dF = None  # ΔF at the children for the current Δu, if already computed
+        self.update: dict = {}
+        self.b = self.r = None
+
+    # ------------------------------------------------------------------ the increment
+    @property
+    def du(self) -> np.ndarray:
+        """The Newton iterate Δu on the local DOFs (a view of ``forms.du``)."""
+        return self.forms.du.x.array
+
+    def set_increment(self, values: np.ndarray) -> None:
+        """Set Δu on the owned free and the constrained DOFs (0 elsewhere), ghosts updated."""
+        du = self.du
+        du[:] = 0.0
+        du[self.free] = values[self.free]
+        du[self.bc_dofs] = self.du_bc[self.bc_dofs]
+        self.forms.du.x.scatter_forward()
+        self._dF = None
+
+    def clear_increment(self) -> None:
+        """Set Δu = 0 on every DOF."""
+        self.du[:] = 0.0
+        self._dF = None
+
+    def add_correction(self, delta: np.ndarray, alpha: float = 1.0, max_halvings: int = 8):
+        """Add ``alpha · delta`` on the free DOFs, halved while it would invert a held child.
+
+        Near a limit load the plastic tangent is soft, and a full correction can fold a
+        thin child inside out although the converged state is far from that; halving keeps
+        the iterate admissible instead of failing the whole step.
+
+        Returns:
+            The multiple of ``delta`` added.
+        """
+        du = self.du
+        du[self.free] += alpha * delta
+        for _ in range(max_halvings):
+            self.forms.du.x.scatter_forward()
+            dF = self._child_dF()
+            bad = bool(np.any(_det3(dF[self._held]) <= 0.0))
+            if not self.comm.allreduce(bad, op=MPI.LOR):
+                self._dF = dF
+                return alpha
+            alpha *= 0.5
+            du[self.free] -= alpha * delta
+        self.forms.du.x.scatter_forward()  # still inverted: the evaluation fails the attempt
+        self._dF = None
+        return alpha
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, *, tangent: bool = False) -> None:
+        """Stresses and out-of-balance force (and the tangent) at the current Δu.
+
+        Raises:
+            StepFailure: If a held child is inverted or a stress is not finite (collective).
+        """
+        sf, t = self.forms, self.timings
+        nact = self.cells.size
+        with t.measure("kinematics"):
+            dF = self._child_dF() if self._dF is None else self._dF
+            self._dF = None
+            dJ = _det3(dF)
+            inverted = not np.all(np.isfinite(dJ)) or np.any(dJ[self._held] <= 0.0)
+            if self.comm.allreduce(bool(inverted), op=MPI.LOR):  # every rank cuts the step
+                raise StepFailure("a child with particles was inverted (det ΔF ≤ 0)")
+            if sf.fbar:
+                w = self.weight.reshape(nact, 8)
+                Jbar = (w * dJ.reshape(nact, 8)).sum(axis=1) / w.sum(axis=1)
+                sf.Jbar.x.array[sf.Q0.dofmap.list[self.cells].ravel()] = Jbar
+                dF = np.cbrt(np.repeat(Jbar, 8) / dJ)[:, None, None] * dF
+            self.dFp = dF[self.slot]  # per particle, in child order
+        with t.measure("constitutive"):
+            # With its tangent always: an accepted iterate needs it next, and one pass is
+            # cheaper than a second return map.
+            self.update = self._constitutive_update(self.dFp)
+        finite = bool(np.all(np.isfinite(self.update["tau"])))
+        if not self.comm.allreduce(finite, op=MPI.LAND):
+            raise StepFailure("the constitutive update returned non-finite stresses")
+        with t.measure("child_sums"):
+            S = self.sums(self._volume0 * self.update["tau"].reshape(-1, 9))
+            _set_quadrature(sf.S, self.cells, S / self.vol_child)
+        with t.measure("residual_assembly"):
+            vec = self._ghosted
+            vec.array[:] = 0.0
+            dolfinx.fem.assemble_vector(vec.array, self.compiled["residual"])
+            vec.scatter_reverse(dolfinx.la.InsertMode.add)
+            vec.scatter_forward()
+            self.b = vec.array.copy()
+            self.r = self.b - self.fext
+        if tangent:
+            self.assemble_tangent()
+
+    def assemble_tangent(self) -> None:
+        """Assemble K from the return-map tangent of the last :meth:`evaluate`."""
+        sf, t = self.forms, self.timings
+        with t.measure("child_sums"):
+            A = self.sums(self._volume0 * self.update["dtau_ddF"].reshape(-1, 81))
+            _set_quadrature(sf.A, self.cells, A / self.vol_child)
+        with t.measure("tangent_assembly"):
+            self.K.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(self.K, self.compiled["tangent"])
+            self.K.assemble()
+        if self._fbar_blocks is not None:
+            with t.measure("fbar_condensation"):
+                C, B, Dinv, CDB = self._fbar_blocks
+                for M, name in ((C, "coupling"), (B, "patch_gradient")):
+                    M.zeroEntries()
+                    dolfinx.fem.petsc.assemble_matrix(M, self.compiled[name])
+                    M.assemble()
+                C.diagonalScale(R=Dinv)
+                # The product's pattern is that of the step: computed once, refilled after.
+                CDB = C.matMult(B) if CDB is None else C.matMult(B, result=CDB)
+                self._fbar_blocks[3] = CDB
+                self.K.axpy(1.0, CDB, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+
+    def residual_norms(self) -> tuple[float, float]:
+        """Out-of-balance norm on the free DOFs: absolute, and relative to the force level.
+
+        The force level is the larger of the internal force on all active DOFs (reactions
+        included) and the external force.
+        """
+        owned = self.num_owned
+        ba, fe, rf = self.b[:owned][self.active], self.fext[:owned], self.r[self.free]
+        sq = self.comm.allreduce(np.array([ba @ ba, fe @ fe, rf @ rf]), op=MPI.SUM)
+        ref, rnorm = np.sqrt(max(sq[0], sq[1])), float(np.sqrt(sq[2]))
+        return rnorm, (rnorm / ref if ref > 0 else 0.0)
+
+    def lifted_rhs(self) -> np.ndarray:
+        """−(r + K Δu_bc) on the free DOFs: the right-hand side of the linear predictor."""
+        self._x.array[:] = self.du_bc[: self.num_owned]
+        self.K.mult(self._x, self._y)
+        return -(self.r[: self.num_owned] + self._y.array)[self.free]
+
+    def particle_state(self) -> dict:
+        """The converged update in the particles' own order (τ, bᵉ, ε_p, ΔF̄)."""
+        order = self.sums.order
+        out = {}
+        for key, value in (*self.update.items(), ("dFp", self.dFp)):
+            if key == "dtau_ddF" or value is None:
+                continue
+            arr = np.empty_like(value)
+            arr[order] = value
+            out[key] = arr
+        return out
+
+    def destroy(self) -> None:
+        """Free the PETSc objects of the step."""
+        objs = [self.K, self.is_free, self._x, self._y]
+        if self._fbar_blocks is not None:
+            objs += [m for m in self._fbar_blocks if m is not None]
+        for obj in objs:
+            if obj is not None:
+                obj.destroy()
+
+    # ------------------------------------------------------------------ pieces
+    def _child_dF(self) -> np.ndarray:
+        nact = self.cells.size
+        return self.forms.dF_expr.eval(self.msh, self.cells).reshape(nact * 8, 3, 3)
+
+    def _constitutive_update(self, dF: np.ndarray) -> dict:
+        keys = ("tau", "be", "eps_p", "dtau_ddF")
+        if len(self.materials) == 1:
+            (mat,) = self.materials.values()
+            upd = mat.update(dF, self._be_n, self._eps_p_n)
+            return {k: getattr(upd, k) for k in keys}
+        n = dF.shape[0]
+        out = {
+            "tau": np.empty((n, 3, 3)),
+            "be": np.empty((n, 3, 3)),
+            "eps_p": np.empty(n),
+            "dtau_ddF": np.empty((n, 3, 3, 3, 3)),
+        }
+        for mid, mat in self.materials.items():
+            sel = self._material == mid
+            upd = mat.update(dF[sel], self._be_n[sel], self._eps_p_n[sel])
+            for k in keys:
+                out[k][sel] = getattr(upd, k)
+        return out
+
+    def _free_dofs(self, constrained_owned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Owned free DOFs and the mask of owned active DOFs.
+
+        Active: nodes of children holding particles (on any rank); free: active and
+        unconstrained.
+        """
+        p = self.particles
+        imap = self.V.dofmap.index_map
+        marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
+        marker.array[:] = 0
+        nodes = self.V.dofmap.list[p.cell[:, None], CHILD_NODES[p.child]]  # (n, 4)
+        marker.array[nodes.ravel()] = 1
+        marker.scatter_reverse(dolfinx.la.InsertMode.add)
+        active = np.repeat(marker.array[: imap.size_local] > 0, 3)
+        return np.flatnonzero(active & ~constrained_owned).astype(np.int64), active
+
+    def _external_force(self, gravity: np.ndarray | None) -> np.ndarray:
+        vec = self._ghosted
+        vec.array[:] = 0.0
+        p = self.particles
+        if gravity is not None and len(p):
+            nodes = self.V.dofmap.list[p.cell]  # (n, 10)
+            force = (self.N * p.mass[:, None])[:, :, None] * gravity[None, None, :]
+            dofs = nodes[:, :, None] * 3 + np.arange(3)[None, None, :]
+            vec.array[:] = np.bincount(dofs.ravel(), force.ravel(), minlength=vec.array.size)
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        vec.scatter_forward()
+        return vec.array.copy()
+
+
+def _set_quadrature(f: dolfinx.fem.Function, cells: np.ndarray, values: np.ndarray) -> None:
+    """Write per-child values ``shape=(len(cells) * 8, bs)`` into a quadrature function."""
+    bs = f.function_space.dofmap.bs
+    arr = f.x.array.reshape(-1, bs)
+    arr[:] = 0.0
+    arr[f.function_space.dofmap.list[cells].ravel()] = values
+
+
+def _det3(A: np.ndarray) -> np.ndarray:
+    """Determinants of 3 × 3 matrices, ``shape=(n,)`` (faster than np.linalg.det here)."""
+    return (
+        A[:, 0, 0] * (A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1])
+        - A[:, 0, 1] * (A[:, 1, 0] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 0])
+        + A[:, 0, 2] * (A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0])
+    )
