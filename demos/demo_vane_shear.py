@@ -32,7 +32,7 @@
 # Run (from the top of the source tree):
 #
 # ```
-# python demos/demo_vane_shear.py                     # coarse mesh, a few steps, F and F̄
+# python demos/demo_vane_shear.py                     # small layered mesh to the plateau, F and F̄
 # mpiexec -n 2 python demos/demo_vane_shear.py        # the same on two ranks
 # python demos/demo_vane_shear.py --paper             # paper-scale mesh, to the plateau
 # ```
@@ -108,16 +108,20 @@ SOLVERS = {
 parser = argparse.ArgumentParser(
     description="Vane shear test (paper Fig. 5): torque against rotation for F and F-bar."
 )
-parser.add_argument("--mesh", default="coarse", help="'coarse', 'paper', 'layered' or an XDMF file")
+parser.add_argument(
+    "--mesh",
+    default="layered-small",
+    help="'layered-small', 'coarse', 'paper', 'layered' or an XDMF file",
+)
 parser.add_argument("--dtheta", type=float, default=5e-5, help="rotation per step (rad)")
-parser.add_argument("--steps", type=int, default=6, help="load steps")
+parser.add_argument("--steps", type=int, default=8, help="load steps")
 parser.add_argument(
     "--dtheta-late",
     type=float,
-    default=None,
-    help="rotation per step after --late-after steps (default: --dtheta throughout)",
+    default=1e-4,
+    help="rotation per step after --late-after steps (the torque has levelled off by then)",
 )
-parser.add_argument("--late-after", type=int, default=0, help="steps taken with --dtheta")
+parser.add_argument("--late-after", type=int, default=4, help="steps taken with --dtheta")
 parser.add_argument("--E", type=float, default=1e8, help="Young's modulus (Pa)")
 parser.add_argument("--nu", type=float, default=0.3, help="Poisson's ratio")
 parser.add_argument("--rho-y", type=float, default=np.sqrt(3.0) * 1e4, help="ρ_y (Pa)")
@@ -144,8 +148,7 @@ parser.add_argument("--paper-steps", type=int, default=24, help="steps of the --
 args = parser.parse_args()
 if args.paper:
     args.mesh, args.steps = "layered", args.paper_steps
-    if args.dtheta_late is None:  # 6 steps of 5e-5 past the limit, then 1e-4 (to 2.1e-3 rad)
-        args.dtheta_late, args.late_after = 1e-4, 6
+    args.late_after = 6  # 6 steps of 5e-5 past the limit, then 1e-4 (to 2.1e-3 rad)
 if args.steps < 1 or not args.dtheta > 0.0:
     parser.error("--steps must be ≥ 1 and --dtheta > 0")
 if args.dtheta_late is not None and not args.dtheta_late > 0.0:

@@ -8,24 +8,26 @@ a grid that follows the body, a rigid rotation for the vane's mesh), so the
 DOLFINx geometry never changes and a particle's reference coordinates stay
 meaningful whatever the mesh motion.
 
-Particle sums enter as quadrature-element coefficients, one value per child:
+The basis gradients are constant on a child, so everything the forms need is one
+value per child, computed with numpy in :mod:`fenicsx_mpm.step_assembly` from the
+particle sums and the child's kinematics and passed as quadrature-element
+coefficients. With G = ∇₀v and H = ∇₀δu the gradients on the initial mesh, the forms
+are those of an anisotropic linear problem:
 
-* ``S``  = Σ_p V₀_p τ_p / |child|₀     (Kirchhoff stress times initial volume),
-* ``A``  = Σ_p V₀_p ∂τ_p/∂ΔF̄ / |child|₀ (consistent tangent of the return map),
-* ``w``  = Σ_p v_p / |child|₀          (particle volume at the start of the step),
+* residual ``∫ P : G dx₀`` with P = S Mᵀ, S = Σ_p V₀_p τ_p / |child|₀ and
+  M = Fg⁻¹ ΔF⁻¹ (so P : G = S : ∇ₓδv, the internal virtual work at the end of the step);
+* tangent ``∫ G : Â : H dx₀``, Â the derivative of P with respect to H (the return
+  map's tangent Σ V₀ ∂τ/∂ΔF̄ chained with ΔF̄(ΔF) at fixed ΔJ̄, and the geometric term);
+* for F̄ (ΔF̄ = (ΔJ̄/ΔJ)^{1/3} ΔF, ΔJ̄ = Σ_e W_e ΔJ_e / Σ_e W_e over the children of
+  the patch weighted by the particle volume W_e they hold): ``C = ∫ c : G θ_t``
+  (= ∂R/∂ΔJ̄), ``B = ∫ β : H θ`` (the linearised weighted sum Σ W ΔJ tr(ΔF⁻¹ dΔF)) and
+  ``D = ∫ w θ`` (the patch weight, w = W/|child|₀) on the DG0 space θ of the parents;
+  the tangent is K + C D⁻¹ B.
 
-where |child|₀ is the child's volume in the initial mesh. With spatial
-gradients G = ∇ₓ₀(·) Fg⁻¹ ΔF⁻¹ the internal virtual work is
-Σ_p V₀_p τ_p : ∇ₓ δv = ∫ S : ∇δv Fg⁻¹ ΔF⁻¹ dx₀, exact per child because the
-basis gradients are constant on a child.
-
-F̄-patch: ΔF̄ = (ΔJ̄/ΔJ)^{1/3} ΔF on every child of a patch (= parent), with
-ΔJ̄ = Σ_e W_e ΔJ_e / Σ_e W_e over the children of the patch weighted by the
-particle volume W_e they hold (empty children carry no weight: only active
-children take part, and nearly empty ones count as little as they hold).
-The tangent is K_loc + C D⁻¹ B, with ΔJ̄ a DG0 coefficient on the parents:
-``K_loc`` differentiates at fixed ΔJ̄, ``C = ∂R/∂ΔJ̄``, ``B`` the linearised
-weighted sum Σ W ΔJ tr(ΔF⁻¹ dΔF) and ``D = Σ W`` the patch weight.
+Only the kinematics ΔF (and Fg, once per step) are compiled expressions of Δu and Ug.
+Compared with forms that do the kinematics per quadrature point, these kernels cost
+no more than a plain elasticity kernel of the same space, and they compile once for
+every formulation.
 """
 
 from dataclasses import dataclass
@@ -58,35 +60,39 @@ class StepForms:
         V: Vector P1-iso-P2 space of the displacement increment.
         du: Displacement increment Δu of the step (the Newton iterate).
         Ug: Grid displacement from the initial mesh at the start of the step.
-        S: Per-child stress density (quadrature function, 3×3).
-        A: Per-child tangent density (quadrature function, 3×3×3×3).
+        P: Per-child force density S Mᵀ (quadrature function, 3×3).
+        A: Per-child tangent density Â (quadrature function, 3×3×3×3).
+        c: Per-child F̄ coupling density (quadrature function, 3×3).
+        beta: Per-child F̄ patch-gradient density (quadrature function, 3×3).
         w: Per-child particle-volume density (quadrature function, scalar).
-        Jbar: Patch volume ratio ΔJ̄ per parent (DG0); unused for the F formulation.
         Q0: DG0 space of the patches.
         fbar: Whether the F̄-patch formulation is used.
         small_strain: Whether linearised kinematics are used.
         compiled: Compiled forms by name: ``residual``, ``tangent`` and, for F̄,
             ``coupling`` (C), ``patch_gradient`` (B), ``patch_weight`` (D).
         dF_expr: Compiled expression of ΔF at the 8 child points.
+        Fg_expr: Compiled expression of the grid's deformation gradient Fg = I + ∇₀Ug.
     """
 
     V: dolfinx.fem.FunctionSpace
     du: dolfinx.fem.Function
     Ug: dolfinx.fem.Function
-    S: dolfinx.fem.Function
+    P: dolfinx.fem.Function
     A: dolfinx.fem.Function
+    c: dolfinx.fem.Function
+    beta: dolfinx.fem.Function
     w: dolfinx.fem.Function
-    Jbar: dolfinx.fem.Function
     Q0: dolfinx.fem.FunctionSpace
     fbar: bool
     small_strain: bool
     compiled: dict
     dF_expr: dolfinx.fem.Expression
+    Fg_expr: dolfinx.fem.Expression
 
     def create(self, name: str, active_cells: np.ndarray) -> dolfinx.fem.Form:
         """A DOLFINx form of the compiled form ``name`` integrated over ``active_cells`` only."""
         compiled, spaces = self.compiled[name]
-        coefficients = {f: f for f in (self.du, self.Ug, self.S, self.A, self.w, self.Jbar)}
+        coefficients = {f: f for f in (self.P, self.A, self.c, self.beta, self.w)}
         cells = np.asarray(active_cells, dtype=np.int32)
         return dolfinx.fem.create_form(
             compiled,
@@ -135,8 +141,8 @@ def create_step_forms(
     QS = dolfinx.fem.functionspace(msh, basix.ufl.quadrature_element("tetrahedron", **quad))
     Q0 = dolfinx.fem.functionspace(msh, ("DG", 0))
     du, Ug = dolfinx.fem.Function(V, name="du"), dolfinx.fem.Function(V, name="Ug")
-    S, A, w = dolfinx.fem.Function(QT), dolfinx.fem.Function(QA), dolfinx.fem.Function(QS)
-    Jbar = dolfinx.fem.Function(Q0, name="Jbar")
+    P, A, w = dolfinx.fem.Function(QT), dolfinx.fem.Function(QA), dolfinx.fem.Function(QS)
+    c, beta = dolfinx.fem.Function(QT), dolfinx.fem.Function(QT)
 
     dx = ufl.Measure(
         "dx",
@@ -149,41 +155,16 @@ def create_step_forms(
         },
     )
     v, dv = ufl.TestFunction(V), ufl.TrialFunction(V)
-    identity = ufl.Identity(3)
-    if small_strain:
-        dF = identity + ufl.grad(du)
-        grad_v, d_dF = ufl.grad(v), ufl.grad(dv)
-        residual = ufl.inner(S, grad_v) * dx
-        tangent = ufl.inner(_contract(A, d_dF), grad_v) * dx
-        forms = {"residual": (residual, [V]), "tangent": (tangent, [V, V])}
-    else:
-        Fg_inv = ufl.inv(identity + ufl.grad(Ug))
-        dF = identity + ufl.grad(du) * Fg_inv
-        dF_inv = ufl.inv(dF)
-        grad_v = ufl.grad(v) * Fg_inv * dF_inv  # spatial gradient at the end of the step
-        d_dF = ufl.grad(dv) * Fg_inv  # directional derivative of ΔF
-        geometric = -ufl.inner(S, grad_v * d_dF * dF_inv)  # from d(ΔF⁻¹)
-        residual = ufl.inner(S, grad_v) * dx
-        if fbar:
-            dJ = ufl.det(dF)
-            ratio = (Jbar / dJ) ** (1.0 / 3.0)
-            tr_rate = ufl.tr(dF_inv * d_dF)
-            d_dFbar_local = ratio * (d_dF - tr_rate / 3.0 * dF)
-            tangent = (ufl.inner(_contract(A, d_dFbar_local), grad_v) + geometric) * dx
-            theta, theta_t = ufl.TestFunction(Q0), ufl.TrialFunction(Q0)
-            coupling = ufl.inner(_contract(A, ratio / 3.0 * theta_t / Jbar * dF), grad_v) * dx
-            patch_gradient = w * dJ * tr_rate * theta * dx
-            patch_weight = w * theta * dx
-            forms = {
-                "residual": (residual, [V]),
-                "tangent": (tangent, [V, V]),
-                "coupling": (coupling, [V, Q0]),
-                "patch_gradient": (patch_gradient, [Q0, V]),
-                "patch_weight": (patch_weight, [Q0]),
-            }
-        else:
-            tangent = (ufl.inner(_contract(A, d_dF), grad_v) + geometric) * dx
-            forms = {"residual": (residual, [V]), "tangent": (tangent, [V, V])}
+    G, H = ufl.grad(v), ufl.grad(dv)
+    forms = {
+        "residual": (ufl.inner(P, G) * dx, [V]),
+        "tangent": (ufl.inner(_contract(A, H), G) * dx, [V, V]),
+    }
+    if fbar:
+        theta, theta_t = ufl.TestFunction(Q0), ufl.TrialFunction(Q0)
+        forms["coupling"] = (ufl.inner(c, G) * theta_t * dx, [V, Q0])
+        forms["patch_gradient"] = (ufl.inner(beta, H) * theta * dx, [Q0, V])
+        forms["patch_weight"] = (w * theta * dx, [Q0])
 
     comm = msh.comm
     compiled = {
@@ -195,10 +176,19 @@ def create_step_forms(
         )
         for name, (form, spaces) in forms.items()
     }
-    dF_expr = dolfinx.fem.Expression(
-        dF, pts, comm=comm, form_compiler_options=form_compiler_options, jit_options=jit_options
-    )
-    return StepForms(V, du, Ug, S, A, w, Jbar, Q0, fbar, small_strain, compiled, dF_expr)
+    identity = ufl.Identity(3)
+    Fg = identity + ufl.grad(Ug)
+    dF = identity + (ufl.grad(du) if small_strain else ufl.grad(du) * ufl.inv(Fg))
+
+    def expression(e):
+        return dolfinx.fem.Expression(
+            e, pts, comm=comm, form_compiler_options=form_compiler_options, jit_options=jit_options
+        )
+
+    return StepForms(
+        V, du, Ug, P, A, c, beta, w, Q0, fbar, small_strain, compiled,
+        expression(dF), expression(Fg),
+    )  # fmt: skip
 
 
 def _contract(A, H):

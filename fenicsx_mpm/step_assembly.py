@@ -30,6 +30,7 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import dolfinx.la
 
+from fenicsx_mpm._assembly_kernels import moduli, segment_sums
 from fenicsx_mpm.forms import StepForms
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import CHILD_NODES
@@ -63,11 +64,16 @@ class ChildSums:
         self.slots = s[self.starts]
         self.num_slots = num_slots
 
-    def __call__(self, values: np.ndarray) -> np.ndarray:
-        """Per-child sums of ``values`` (sorted order, ``shape=(n, k)``), ``(num_slots, k)``."""
+    def __call__(self, values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """Per-child sums of ``weights · values`` (sorted order, ``shape=(n, k)``, ``(n,)``).
+
+        Returns:
+            ``shape=(num_slots, k)``.
+        """
         out = np.zeros((self.num_slots, values.shape[1]))
-        if values.shape[0]:
-            out[self.slots] = np.add.reduceat(values, self.starts, axis=0)
+        segment_sums(
+            np.ascontiguousarray(values), np.ascontiguousarray(weights), self.starts, self.slots, out
+        )
         return out
 
 
@@ -126,7 +132,7 @@ class StepSystem:
         self.slot = slot[order]
         # Start-of-step state in child order (fixed within the step).
         self._be_n, self._eps_p_n = p.be[order], p.eps_p[order]
-        self._volume0 = p.volume0[order, None]
+        self._volume0 = np.ascontiguousarray(p.volume0[order])
         self._material = p.material[order]
         self.compiled = {name: forms.create(name, self.cells) for name in forms.compiled}
         self.free, self.active = self._free_dofs(constrained_owned)
@@ -137,7 +143,7 @@ class StepSystem:
         self.N = _ISO.tabulate(0, p.xi)[0, :, :, 0]
         self.fext = self._external_force(gravity)
         self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
-        self.weight = self.sums(p.volume[order, None])[:, 0]  # particle volume per child
+        self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0]  # particle volume per child
         self._held = self.weight > 0
         _set_quadrature(forms.w, self.cells, self.weight[:, None] / self.vol_child)
         self.K = dolfinx.fem.petsc.create_matrix(self.compiled["tangent"])
@@ -152,6 +158,10 @@ class StepSystem:
             self._fbar_blocks = [C, B, D, None]
         self._x, self._y = self.K.createVecs()
         self._dF = None  # ΔF at the children for the current Δu, if already computed
+        self._Pg = None  # Fg⁻¹ of the grid at the start of the step, per child
+        if not forms.small_strain:
+            Fg = forms.Fg_expr.eval(self.msh, self.cells).reshape(-1, 3, 3)
+            self._Pg = _inv3(Fg, _det3(Fg))
         self.update: dict = {}
         self.b = self.r = None
 
@@ -216,12 +226,17 @@ class StepSystem:
             inverted = not np.all(np.isfinite(dJ)) or np.any(dJ[self._held] <= 0.0)
             if self.comm.allreduce(bool(inverted), op=MPI.LOR):  # every rank cuts the step
                 raise StepFailure("a child with particles was inverted (det ΔF ≤ 0)")
+            ratio = Jbar = None
+            dFbar = dF
             if sf.fbar:
                 w = self.weight.reshape(nact, 8)
-                Jbar = (w * dJ.reshape(nact, 8)).sum(axis=1) / w.sum(axis=1)
-                sf.Jbar.x.array[sf.Q0.dofmap.list[self.cells].ravel()] = Jbar
-                dF = np.cbrt(np.repeat(Jbar, 8) / dJ)[:, None, None] * dF
-            self.dFp = dF[self.slot]  # per particle, in child order
+                Jbar = np.repeat((w * dJ.reshape(nact, 8)).sum(axis=1) / w.sum(axis=1), 8)
+                ratio = np.cbrt(Jbar / dJ)
+                dFbar = ratio[:, None, None] * dF
+            # ∇ₓ at the end of the step is ∇₀ M on a child (identity at small strain).
+            M = None if sf.small_strain else self._Pg @ _inv3(dF, dJ)
+            self._kinematics = (dF, dJ, ratio, Jbar, M)
+            self.dFp = dFbar[self.slot]  # per particle, in child order
         with t.measure("constitutive"):
             # With its tangent always: an accepted iterate needs it next, and one pass is
             # cheaper than a second return map.
@@ -230,8 +245,10 @@ class StepSystem:
         if not self.comm.allreduce(finite, op=MPI.LAND):
             raise StepFailure("the constitutive update returned non-finite stresses")
         with t.measure("child_sums"):
-            S = self.sums(self._volume0 * self.update["tau"].reshape(-1, 9))
-            _set_quadrature(sf.S, self.cells, S / self.vol_child)
+            S = (self.sums(self.update["tau"].reshape(-1, 9), self._volume0) / self.vol_child)
+            S = S.reshape(-1, 3, 3)
+            self._P = S if M is None else S @ np.swapaxes(M, 1, 2)
+            _set_quadrature(sf.P, self.cells, self._P.reshape(-1, 9))
         with t.measure("residual_assembly"):
             vec = self._ghosted
             vec.array[:] = 0.0
@@ -247,8 +264,14 @@ class StepSystem:
         """Assemble K from the return-map tangent of the last :meth:`evaluate`."""
         sf, t = self.forms, self.timings
         with t.measure("child_sums"):
-            A = self.sums(self._volume0 * self.update["dtau_ddF"].reshape(-1, 81))
-            _set_quadrature(sf.A, self.cells, A / self.vol_child)
+            A = self.sums(self.update["dtau_ddF"].reshape(-1, 81), self._volume0)
+            A = (A / self.vol_child).reshape(-1, 9, 9)  # [ij, ab] = Σ V₀ ∂τ_ij/∂ΔF̄_ab / |e|₀
+        with t.measure("tangent_moduli"):
+            _set_quadrature(sf.A, self.cells, self._moduli(A).reshape(-1, 81))
+            if sf.fbar:
+                c, beta = self._fbar_densities(A)
+                _set_quadrature(sf.c, self.cells, c.reshape(-1, 9))
+                _set_quadrature(sf.beta, self.cells, beta.reshape(-1, 9))
         with t.measure("tangent_assembly"):
             self.K.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(self.K, self.compiled["tangent"])
@@ -306,6 +329,31 @@ class StepSystem:
                 obj.destroy()
 
     # ------------------------------------------------------------------ pieces
+    def _moduli(self, A: np.ndarray) -> np.ndarray:
+        """Â with ∂P_ik/∂H_ml = Â_ikml per child, ``shape=(n, 3, 3, 3, 3)``.
+
+        P = S Mᵀ with S = S(ΔF̄(H)) and M = Fg⁻¹ ΔF⁻¹, ΔF = I + H Fg⁻¹. The return map's
+        part is Σ_j M_kj A_ij,ab L_ab,ml with L = ∂ΔF̄/∂H at fixed ΔJ̄; the geometric
+        part, from ∂ΔF⁻¹/∂H, is −M_km P_il.
+        """
+        dF, dJ, ratio, Jbar, M = self._kinematics
+        if M is None:  # small strain: P = σ, H = ∇δu
+            return A.reshape(-1, 3, 3, 3, 3)
+        fbar = ratio is not None
+        return moduli(A, self._Pg, dF, M, self._P, ratio if fbar else dJ, fbar)
+
+    def _fbar_densities(self, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-child densities of C (∂P/∂ΔJ̄) and B (W ΔJ ∂ΔJ-rate/∂H), each (n, 3, 3)."""
+        dF, dJ, ratio, Jbar, M = self._kinematics
+        n = A.shape[0]
+        Mt = np.swapaxes(M, 1, 2)
+        # ∂ΔF̄/∂ΔJ̄ = ΔF̄ / (3 ΔJ̄) = r ΔF / (3 ΔJ̄)
+        AdF = (A @ dF.reshape(n, 9, 1)).reshape(n, 3, 3)
+        c = (ratio / (3.0 * Jbar))[:, None, None] * (AdF @ Mt)
+        w = self.weight / self.vol_child[:, 0]
+        beta = (w * dJ)[:, None, None] * Mt
+        return c, beta
+
     def _child_dF(self) -> np.ndarray:
         nact = self.cells.size
         return self.forms.dF_expr.eval(self.msh, self.cells).reshape(nact * 8, 3, 3)
@@ -366,6 +414,22 @@ def _set_quadrature(f: dolfinx.fem.Function, cells: np.ndarray, values: np.ndarr
     arr = f.x.array.reshape(-1, bs)
     arr[:] = 0.0
     arr[f.function_space.dofmap.list[cells].ravel()] = values
+
+
+def _inv3(A: np.ndarray, det: np.ndarray) -> np.ndarray:
+    """Inverses of 3 × 3 matrices from their adjugates, ``shape=(n, 3, 3)``."""
+    inv = np.empty_like(A)
+    inv[:, 0, 0] = A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1]
+    inv[:, 0, 1] = A[:, 0, 2] * A[:, 2, 1] - A[:, 0, 1] * A[:, 2, 2]
+    inv[:, 0, 2] = A[:, 0, 1] * A[:, 1, 2] - A[:, 0, 2] * A[:, 1, 1]
+    inv[:, 1, 0] = A[:, 1, 2] * A[:, 2, 0] - A[:, 1, 0] * A[:, 2, 2]
+    inv[:, 1, 1] = A[:, 0, 0] * A[:, 2, 2] - A[:, 0, 2] * A[:, 2, 0]
+    inv[:, 1, 2] = A[:, 0, 2] * A[:, 1, 0] - A[:, 0, 0] * A[:, 1, 2]
+    inv[:, 2, 0] = A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0]
+    inv[:, 2, 1] = A[:, 0, 1] * A[:, 2, 0] - A[:, 0, 0] * A[:, 2, 1]
+    inv[:, 2, 2] = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):  # empty, degenerate children
+        return inv / det[:, None, None]
 
 
 def _det3(A: np.ndarray) -> np.ndarray:

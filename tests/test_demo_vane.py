@@ -109,7 +109,7 @@ def test_rigid_cylinder_elastic_stiffness(tmp_path):
 @pytest.mark.serial
 def test_cruciform_vane(tmp_path):
     steps, dtheta = 3, 5e-5
-    s = run_demo(tmp_path, "--steps", str(steps), "--dtheta", str(dtheta))
+    s = run_demo(tmp_path, "--mesh", "coarse", "--steps", str(steps), "--dtheta", str(dtheta))
     T_lim = 2 * np.pi * R_V**3 * np.sqrt(3) * 1e4 / np.sqrt(2)
     assert s["torque_limit_analytical"] == pytest.approx(T_lim, rel=1e-12)
     assert T_lim == pytest.approx(9.6191, rel=1e-4)
