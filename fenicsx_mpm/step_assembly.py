@@ -71,9 +71,8 @@ class ChildSums:
             ``shape=(num_slots, k)``.
         """
         out = np.zeros((self.num_slots, values.shape[1]))
-        segment_sums(
-            np.ascontiguousarray(values), np.ascontiguousarray(weights), self.starts, self.slots, out
-        )
+        values, weights = np.ascontiguousarray(values), np.ascontiguousarray(weights)
+        segment_sums(values, weights, self.starts, self.slots, out)
         return out
 
 
@@ -143,7 +142,8 @@ class StepSystem:
         self.N = _ISO.tabulate(0, p.xi)[0, :, :, 0]
         self.fext = self._external_force(gravity)
         self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
-        self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0]  # particle volume per child
+        # The particle volume each child holds.
+        self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0]
         self._held = self.weight > 0
         _set_quadrature(forms.w, self.cells, self.weight[:, None] / self.vol_child)
         self.K = dolfinx.fem.petsc.create_matrix(self.compiled["tangent"])
@@ -245,7 +245,7 @@ class StepSystem:
         if not self.comm.allreduce(finite, op=MPI.LAND):
             raise StepFailure("the constitutive update returned non-finite stresses")
         with t.measure("child_sums"):
-            S = (self.sums(self.update["tau"].reshape(-1, 9), self._volume0) / self.vol_child)
+            S = self.sums(self.update["tau"].reshape(-1, 9), self._volume0) / self.vol_child
             S = S.reshape(-1, 3, 3)
             self._P = S if M is None else S @ np.swapaxes(M, 1, 2)
             _set_quadrature(sf.P, self.cells, self._P.reshape(-1, 9))
@@ -336,7 +336,7 @@ class StepSystem:
         part is Σ_j M_kj A_ij,ab L_ab,ml with L = ∂ΔF̄/∂H at fixed ΔJ̄; the geometric
         part, from ∂ΔF⁻¹/∂H, is −M_km P_il.
         """
-        dF, dJ, ratio, Jbar, M = self._kinematics
+        dF, dJ, ratio, _, M = self._kinematics
         if M is None:  # small strain: P = σ, H = ∇δu
             return A.reshape(-1, 3, 3, 3, 3)
         fbar = ratio is not None
