@@ -5,7 +5,8 @@ state at the start of the step (elastic left Cauchy–Green tensor bᵉₙ and
 accumulated plastic multiplier) to the Kirchhoff stress τ at the end of the
 step, the new state, and the consistent tangent ∂τ/∂ΔF the Newton solver needs.
 All arrays carry the particles on their first axis; nothing loops over
-particles in Python.
+particles in Python (:class:`HenckyVonMises` runs a compiled per-particle kernel,
+:mod:`fenicsx_mpm._return_map_kernel`; the others are vectorised numpy).
 
 Conventions (Coombs' notation, as in AMPLE): Hencky elasticity
 τ = λ tr(εᵉ) I + 2μ εᵉ with εᵉ = ½ ln bᵉ, multiplicative split, von Mises
@@ -21,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fenicsx_mpm._return_map_kernel import _SERIES_X, _YIELD_TOL, hencky_von_mises_return_map
+
 __all__ = [
     "ConstitutiveUpdate",
     "HenckyElastic",
@@ -30,13 +33,9 @@ __all__ = [
     "lame_parameters",
 ]
 
-# Relative margin above ρ_y below which a trial state counts as elastic: trial
-# states that sit on the yield surface to round-off (e.g. ΔF = I on a yielded
-# point) are then left untouched instead of being returned by ~1e-16.
-_YIELD_TOL = 1e-12
-
-# Below this |x| the divided difference of ln uses the series of atanh(x)/x.
-_SERIES_X = 1e-3
+# _YIELD_TOL (relative elastic margin above ρ_y) and _SERIES_X (where the divided
+# difference of ln switches to its series) are defined with the kernel and shared
+# by the numpy reference below.
 
 
 @dataclass(frozen=True)
@@ -215,6 +214,10 @@ class HenckyVonMises(Material):
     K 1⊗1 + 2μ (ρ_y/ρ_tr)(I_dev − n̂⊗n̂) when plastic) chained with
     ½ ∂ln b/∂b (Daleckii–Krein) and ∂bᵉ_tr/∂ΔF.
 
+    :meth:`update` runs a compiled per-particle kernel
+    (:mod:`fenicsx_mpm._return_map_kernel`); ``_hencky_von_mises_numpy`` in this
+    module is the vectorised numpy reference it is tested against.
+
     Args:
         E: Young's modulus, > 0.
         nu: Poisson's ratio, −1 < ν < 0.5.
@@ -302,99 +305,130 @@ class HenckyVonMises(Material):
         """
         dF, be_n, eps_p_n = self._check(dF, be_n, eps_p_n)
         _, mu, K = lame_parameters(self.E, self.nu)
-        rho_y = float(self.rho_y)
-
-        G = be_n @ np.swapaxes(dF, 1, 2)  # bᵉₙ ΔFᵀ
-        b_tr = dF @ G
-        b_tr = 0.5 * (b_tr + np.swapaxes(b_tr, 1, 2))
-        # Inverted or non-finite increments (and non-SPD trial states) are computed on a dummy
-        # identity state and flagged with NaN at the end, so no floating-point warnings escape.
-        bad = ~(_det3(dF) > 0.0) | ~np.isfinite(b_tr).all(axis=(1, 2))
-        b_tr[bad] = np.eye(3)
-        lam, N = np.linalg.eigh(b_tr)  # b_tr = N diag(lam) Nᵀ
-        not_spd = ~(lam[:, 0] > 0.0)
-        if np.any(not_spd):
-            bad |= not_spd
-            lam[not_spd], N[not_spd] = 1.0, np.eye(3)
-        eps_tr = 0.5 * np.log(lam)  # principal trial elastic log strains
-        tr = eps_tr.sum(axis=1)
-        s_tr = 2.0 * mu * (eps_tr - tr[:, None] / 3.0)  # principal trial deviator
-        rho_tr = np.sqrt(np.einsum("na,na->n", s_tr, s_tr))
-        plastic = rho_tr > rho_y * (1.0 + _YIELD_TOL)
-        plastic &= ~bad
-
-        # Radial return: c = ρ_y/ρ_tr scales the deviator on yielded points.
-        c = np.ones_like(rho_tr)
-        c[plastic] = rho_y / rho_tr[plastic]
-        n_hat = np.zeros_like(s_tr)
-        n_hat[plastic] = s_tr[plastic] / rho_tr[plastic, None]
-        dgamma = np.where(plastic, (rho_tr - rho_y) / (2.0 * mu), 0.0)
-
-        tau_a = K * tr[:, None] + c[:, None] * s_tr
-        tau = np.einsum("nia,na,nja->nij", N, tau_a, N)
-        be = b_tr.copy()
-        if np.any(plastic):
-            eps_e = eps_tr[plastic] - dgamma[plastic, None] * n_hat[plastic]
-            Np = N[plastic]
-            be[plastic] = np.einsum("nia,na,nja->nij", Np, np.exp(2.0 * eps_e), Np)
-        eps_p = eps_p_n + dgamma
-        if np.any(bad):
-            tau[bad], be[bad], eps_p[bad] = np.nan, np.nan, np.nan
-
-        dtau = None
-        if tangent:
-            dtau = self._tangent(N, lam, G, c, n_hat, mu, K)
-            if np.any(bad):
-                dtau[bad] = np.nan
+        tau, be, eps_p, dtau, plastic = hencky_von_mises_return_map(
+            dF, be_n, eps_p_n, mu, K, float(self.rho_y), tangent
+        )
         return ConstitutiveUpdate(tau=tau, be=be, eps_p=eps_p, dtau_ddF=dtau, plastic=plastic)
 
-    @staticmethod
-    def _tangent(
-        N: np.ndarray,
-        lam: np.ndarray,
-        G: np.ndarray,
-        c: np.ndarray,
-        n_hat: np.ndarray,
-        mu: float,
-        K: float,
-    ) -> np.ndarray:
-        """Consistent tangent ∂τ_ij/∂ΔF_kl, computed in the trial eigenbasis.
 
-        With db = dΔF G + (dΔF G)ᵀ (G = bᵉₙ ΔFᵀ) and tildes for components in
-        the eigenbasis N of bᵉ_tr: dε̃_ab = ½ L_ab db̃_ab (Daleckii–Krein, L the
-        divided differences of ln); off the diagonal dτ̃_ab = 2μc dε̃_ab, on
-        it dτ̃_aa = Σ_c [K + 2μc(δ_ac − ⅓ − n̂_a n̂_c)] dε̃_cc, since n̂ is
-        diagonal there. For the unit perturbation dΔF = e_k ⊗ e_l,
-        db̃_ab = N_ka H_lb + N_kb H_la with H = G N.
+def _hencky_von_mises_numpy(
+    dF: np.ndarray,
+    be_n: np.ndarray,
+    eps_p_n: np.ndarray,
+    mu: float,
+    K: float,
+    rho_y: float,
+    tangent: bool = True,
+) -> ConstitutiveUpdate:
+    """Vectorised numpy reference of :meth:`HenckyVonMises.update`, for tests and benchmarks.
 
-        Args:
-            N: Trial eigenvectors (columns), ``shape=(n, 3, 3)``.
-            lam: Trial eigenvalues, ``shape=(n, 3)``.
-            G: bᵉₙ ΔFᵀ, ``shape=(n, 3, 3)``.
-            c: ρ_y/ρ_tr on yielded points, 1 elsewhere, ``shape=(n,)``.
-            n_hat: Principal flow direction (0 on elastic points), ``shape=(n, 3)``.
-            mu: Shear modulus.
-            K: Bulk modulus.
+    The same algorithm as the compiled kernel, written with batched ``np.linalg.eigh`` and
+    einsum; several times slower, but independent of it.
 
-        Returns:
-            ``shape=(n, 3, 3, 3, 3)``.
-        """
-        n = lam.shape[0]
-        H = G @ N
-        S = np.einsum("nka,nlb->nabkl", N, H)
-        S = S + np.swapaxes(S, 1, 2)  # db̃_ab for dΔF = e_k ⊗ e_l
-        L = _dlog_divided_differences(lam)
-        T = (mu * c[:, None, None] * L)[:, :, :, None, None] * S
-        diag = np.arange(3)
-        de_diag = 0.5 * L[:, diag, diag, None, None] * S[:, diag, diag]  # dε̃_cc, (n,3,3,3)
-        C = K + 2.0 * mu * c[:, None, None] * (
-            np.eye(3) - 1.0 / 3.0 - n_hat[:, :, None] * n_hat[:, None, :]
-        )
-        T[:, diag, diag] = np.einsum("nac,nckl->nakl", C, de_diag)
-        # Back to the coordinate basis, dτ_ij = N_ia N_jb dτ̃_ab, as one (9 × 9) product per point
-        # (several times faster than chained einsums).
-        P = (N[:, :, None, :, None] * N[:, None, :, None, :]).reshape(n, 9, 9)
-        return (P @ T.reshape(n, 9, 9)).reshape(n, 3, 3, 3, 3)
+    Args:
+        dF: Incremental deformation gradient ΔF, float64, ``shape=(n, 3, 3)``.
+        be_n: Elastic left Cauchy–Green tensor at the start of the step, ``shape=(n, 3, 3)``.
+        eps_p_n: Accumulated plastic multiplier at the start of the step, ``shape=(n,)``.
+        mu: Shear modulus μ.
+        K: Bulk modulus K.
+        rho_y: Yield strength ρ_y (``inf``: never yields).
+        tangent: Whether to compute ``dtau_ddF``.
+
+    Returns:
+        As :meth:`HenckyVonMises.update`.
+    """
+    dF, be_n, eps_p_n = Material._check(dF, be_n, eps_p_n)
+    G = be_n @ np.swapaxes(dF, 1, 2)  # bᵉₙ ΔFᵀ
+    b_tr = dF @ G
+    b_tr = 0.5 * (b_tr + np.swapaxes(b_tr, 1, 2))
+    # Inverted or non-finite increments (and non-SPD trial states) are computed on a dummy
+    # identity state and flagged with NaN at the end, so no floating-point warnings escape.
+    bad = ~(_det3(dF) > 0.0) | ~np.isfinite(b_tr).all(axis=(1, 2))
+    b_tr[bad] = np.eye(3)
+    lam, N = np.linalg.eigh(b_tr)  # b_tr = N diag(lam) Nᵀ
+    not_spd = ~(lam[:, 0] > 0.0)
+    if np.any(not_spd):
+        bad |= not_spd
+        lam[not_spd], N[not_spd] = 1.0, np.eye(3)
+    eps_tr = 0.5 * np.log(lam)  # principal trial elastic log strains
+    tr = eps_tr.sum(axis=1)
+    s_tr = 2.0 * mu * (eps_tr - tr[:, None] / 3.0)  # principal trial deviator
+    rho_tr = np.sqrt(np.einsum("na,na->n", s_tr, s_tr))
+    plastic = rho_tr > rho_y * (1.0 + _YIELD_TOL)
+    plastic &= ~bad
+
+    # Radial return: c = ρ_y/ρ_tr scales the deviator on yielded points.
+    c = np.ones_like(rho_tr)
+    c[plastic] = rho_y / rho_tr[plastic]
+    n_hat = np.zeros_like(s_tr)
+    n_hat[plastic] = s_tr[plastic] / rho_tr[plastic, None]
+    dgamma = np.where(plastic, (rho_tr - rho_y) / (2.0 * mu), 0.0)
+
+    tau_a = K * tr[:, None] + c[:, None] * s_tr
+    tau = np.einsum("nia,na,nja->nij", N, tau_a, N)
+    be = b_tr.copy()
+    if np.any(plastic):
+        eps_e = eps_tr[plastic] - dgamma[plastic, None] * n_hat[plastic]
+        Np = N[plastic]
+        be[plastic] = np.einsum("nia,na,nja->nij", Np, np.exp(2.0 * eps_e), Np)
+    eps_p = eps_p_n + dgamma
+    if np.any(bad):
+        tau[bad], be[bad], eps_p[bad] = np.nan, np.nan, np.nan
+
+    dtau = None
+    if tangent:
+        dtau = _tangent_numpy(N, lam, G, c, n_hat, mu, K)
+        if np.any(bad):
+            dtau[bad] = np.nan
+    return ConstitutiveUpdate(tau=tau, be=be, eps_p=eps_p, dtau_ddF=dtau, plastic=plastic)
+
+
+def _tangent_numpy(
+    N: np.ndarray,
+    lam: np.ndarray,
+    G: np.ndarray,
+    c: np.ndarray,
+    n_hat: np.ndarray,
+    mu: float,
+    K: float,
+) -> np.ndarray:
+    """Consistent tangent ∂τ_ij/∂ΔF_kl, computed in the trial eigenbasis.
+
+    With db = dΔF G + (dΔF G)ᵀ (G = bᵉₙ ΔFᵀ) and tildes for components in
+    the eigenbasis N of bᵉ_tr: dε̃_ab = ½ L_ab db̃_ab (Daleckii–Krein, L the
+    divided differences of ln); off the diagonal dτ̃_ab = 2μc dε̃_ab, on
+    it dτ̃_aa = Σ_c [K + 2μc(δ_ac − ⅓ − n̂_a n̂_c)] dε̃_cc, since n̂ is
+    diagonal there. For the unit perturbation dΔF = e_k ⊗ e_l,
+    db̃_ab = N_ka H_lb + N_kb H_la with H = G N.
+
+    Args:
+        N: Trial eigenvectors (columns), ``shape=(n, 3, 3)``.
+        lam: Trial eigenvalues, ``shape=(n, 3)``.
+        G: bᵉₙ ΔFᵀ, ``shape=(n, 3, 3)``.
+        c: ρ_y/ρ_tr on yielded points, 1 elsewhere, ``shape=(n,)``.
+        n_hat: Principal flow direction (0 on elastic points), ``shape=(n, 3)``.
+        mu: Shear modulus.
+        K: Bulk modulus.
+
+    Returns:
+        ``shape=(n, 3, 3, 3, 3)``.
+    """
+    n = lam.shape[0]
+    H = G @ N
+    S = np.einsum("nka,nlb->nabkl", N, H)
+    S = S + np.swapaxes(S, 1, 2)  # db̃_ab for dΔF = e_k ⊗ e_l
+    L = _dlog_divided_differences(lam)
+    T = (mu * c[:, None, None] * L)[:, :, :, None, None] * S
+    diag = np.arange(3)
+    de_diag = 0.5 * L[:, diag, diag, None, None] * S[:, diag, diag]  # dε̃_cc, (n,3,3,3)
+    C = K + 2.0 * mu * c[:, None, None] * (
+        np.eye(3) - 1.0 / 3.0 - n_hat[:, :, None] * n_hat[:, None, :]
+    )
+    T[:, diag, diag] = np.einsum("nac,nckl->nakl", C, de_diag)
+    # Back to the coordinate basis, dτ_ij = N_ia N_jb dτ̃_ab, as one (9 × 9) product per point
+    # (several times faster than chained einsums).
+    P = (N[:, :, None, :, None] * N[:, None, :, None, :]).reshape(n, 9, 9)
+    return (P @ T.reshape(n, 9, 9)).reshape(n, 3, 3, 3, 3)
 
 
 class HenckyElastic(HenckyVonMises):

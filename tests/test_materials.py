@@ -7,12 +7,14 @@ import pytest
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
+from fenicsx_mpm import _return_map_kernel
 from fenicsx_mpm.materials import (
     ConstitutiveUpdate,
     HenckyElastic,
     HenckyVonMises,
     LinearElastic,
     Material,
+    _hencky_von_mises_numpy,
     lame_parameters,
 )
 
@@ -343,3 +345,159 @@ def test_batch_equals_pointwise_and_deterministic(which):
     np.testing.assert_array_equal(lean.tau, batch.tau)
     # Inputs are not modified.
     assert np.all(be_n == spd(n, 18))
+
+
+def numpy_reference(mat, dF, be_n, eps_p_n, tangent=True):
+    return _hencky_von_mises_numpy(dF, be_n, eps_p_n, mat.mu, mat.K, mat.rho_y, tangent)
+
+
+def assert_matches_reference(out, ref, rtol=1e-10):
+    """Kernel against the numpy reference, relative to each point's largest entry.
+
+    Stresses far below E (from nearly rigid increments) carry the round-off of bᵉ_tr, ~1e-16 in
+    strain, in both implementations: below 1e-3 E they are compared to 1e-3 E instead.
+    """
+    np.testing.assert_array_equal(out.plastic, ref.plastic)
+    floors = {"tau": 1e-3 * E, "be": 1.0, "eps_p": 1.0, "dtau_ddF": 1e-3 * E}
+    for name, floor in floors.items():
+        a, r = getattr(out, name), getattr(ref, name)
+        assert a.shape == r.shape, name
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(r), err_msg=name)
+        a, r = a.reshape(len(a), -1), r.reshape(len(r), -1)
+        scale = np.maximum(np.nanmax(np.abs(r), axis=1, initial=0.0), floor)
+        err = np.nanmax(np.abs(a - r), axis=1, initial=0.0) / scale
+        assert np.all(err < rtol), (name, err.max())
+
+
+def coincident_cases():
+    """Increments and start states with exactly and nearly equal trial eigenvalues."""
+    R = rotations(4, 20)
+    Rz = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    dF = [
+        np.eye(3),  # b = I: triple eigenvalue
+        R[0],  # rigid rotation: triple
+        1.2 * R[1],  # dilatation: triple
+        np.diag([1.0, 1.5, 1.0]),  # pure uniaxial stretch: double
+        np.diag([1.0, 2.2, 1.0]),  # uniaxial, plastic
+        R[2] @ np.diag([0.7, 1.0, 1.0]),  # rotated uniaxial: double
+        np.diag([1.3, 1.3 * (1.0 + 1e-9), 0.8]),  # nearly double
+        Rz @ np.diag([1.9, 1.0 + 1e-12, 1.0 - 1e-12]) @ Rz.T,  # nearly double, rotated
+        R[3] @ np.diag([1.0, 1.0 + 1e-7, 1.0 - 1e-7]),  # nearly triple
+        np.eye(3),  # with the two-equal-eigenvalue start state below
+        Rz,  # same, rotated
+    ]
+    be_n = eyes(len(dF))
+    two_equal = Rz @ np.diag([1.4, 1.4, 0.6]) @ Rz.T
+    be_n[-2:] = two_equal
+    return np.stack(dF), be_n
+
+
+@pytest.mark.parametrize("rho_y", [RHO_Y, 40.0, np.inf])
+def test_kernel_matches_numpy_reference(rho_y):
+    mat = HenckyVonMises(E, NU, rho_y)
+    n = 300
+    dF = np.concatenate(
+        [
+            np.eye(3) + 0.02 * np.random.default_rng(21).standard_normal((n, 3, 3)),  # elastic
+            random_dF(n, 22, 0.4),  # mostly plastic for finite ρ_y
+            coincident_cases()[0],
+        ]
+    )
+    be_n = np.concatenate([spd(n, 23, 0.05), spd(n, 24), coincident_cases()[1]])
+    eps_p_n = np.random.default_rng(25).uniform(0.0, 0.5, len(dF))
+    for tangent in (True, False):
+        out = mat.update(dF, be_n, eps_p_n, tangent=tangent)
+        ref = numpy_reference(mat, dF, be_n, eps_p_n, tangent=tangent)
+        if tangent:
+            assert_matches_reference(out, ref)
+        else:
+            assert out.dtau_ddF is None and ref.dtau_ddF is None
+            np.testing.assert_array_equal(out.plastic, ref.plastic)
+            np.testing.assert_allclose(out.tau, ref.tau, rtol=0, atol=1e-10 * np.abs(ref.tau).max())
+    if np.isfinite(rho_y):
+        assert 0.1 * len(dF) < out.plastic.sum() < 0.9 * len(dF)
+    else:
+        assert not out.plastic.any()
+
+
+@pytest.mark.parametrize("rho_y", [RHO_Y, np.inf])
+def test_kernel_coincident_eigenvalues(rho_y):
+    # Exactly and nearly equal eigenvalues: tangent by finite differences, stress by the
+    # closed form of a rotated stretch, to the accuracy of LAPACK's eigh.
+    mat = HenckyVonMises(E, NU, rho_y)
+    dF, be_n = coincident_cases()
+    out = mat.update(dF, be_n, np.zeros(len(dF)))
+    assert_matches_reference(out, numpy_reference(mat, dF, be_n, np.zeros(len(dF))))
+    assert_tangent(mat, dF, be_n)
+    n = 400
+    R = rotations(n, 26)
+    stretch = np.exp(0.3 * np.random.default_rng(27).standard_normal((n, 1))) * np.ones((n, 3))
+    stretch[:, 2] *= 0.7
+    stretch[:, 1] *= 1.0 + np.logspace(-16, -3, n)  # from equal to well separated
+    U = np.einsum("nia,na,nja->nij", R, stretch, R)
+    ln = np.log(stretch)
+    lmbda, mu = mat.lmbda, mat.mu
+    tau_d = lmbda * ln.sum(axis=1)[:, None] + 2.0 * mu * ln
+    exact = np.einsum("nia,na,nja->nij", R, tau_d, R)
+    scale = np.abs(exact).reshape(n, -1).max(axis=1)
+    for tau in (
+        HenckyElastic(E, NU).update(U, eyes(n), np.zeros(n), tangent=False).tau,
+        numpy_reference(HenckyElastic(E, NU), U, eyes(n), np.zeros(n), tangent=False).tau,
+    ):
+        err = np.abs(tau - exact).reshape(n, -1).max(axis=1) / scale
+        assert err.max() < 1e-13, err.max()
+
+
+def test_kernel_bad_inputs_give_nan_without_warnings(mat):
+    n = 8
+    dF = random_dF(n, 28, 0.4)
+    be_n = spd(n, 29)
+    dF[1] = np.diag([-1.0, 1.0, 1.0])  # inverted
+    dF[2, 0] = 0.0  # singular
+    dF[3, 1, 2] = np.nan
+    dF[4, 0, 0] = np.inf
+    be_n[5, 2, 2] = np.nan
+    be_n[6] = np.diag([1.0, 1.0, -1.0])  # trial state not SPD
+    bad = np.zeros(n, dtype=bool)
+    bad[1:7] = True
+    dF_in, be_in = dF.copy(), be_n.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = mat.update(dF, be_n, np.zeros(n))
+    with np.errstate(invalid="ignore"):  # the numpy reference warns on inf · 0 in matmul
+        ref = numpy_reference(mat, dF, be_n, np.zeros(n))
+    for name in ("tau", "be", "eps_p", "dtau_ddF"):
+        value = getattr(out, name)
+        assert np.all(np.isnan(value[bad])), name
+        assert np.all(np.isfinite(value[~bad])), name
+    assert not out.plastic[bad].any() and out.plastic[~bad].all()
+    assert_matches_reference(out, ref)
+    np.testing.assert_array_equal(dF, dF_in)
+    np.testing.assert_array_equal(be_n, be_in)
+
+
+def test_kernel_input_layouts_compile_once(mat):
+    n = 12
+    dF = random_dF(n, 30, 0.3)
+    be_n = spd(n, 31)
+    eps_p_n = np.linspace(0.0, 0.2, n)
+    expected = mat.update(dF, be_n, eps_p_n)
+    # Non-contiguous views, Fortran order and a strided 1-d array give the same result.
+    dF_t = np.ascontiguousarray(np.swapaxes(dF, 1, 2)).swapaxes(1, 2)
+    be_f = np.asfortranarray(be_n)
+    wide = np.zeros(2 * n)
+    wide[::2] = eps_p_n
+    out = mat.update(dF_t, be_f, wide[::2])
+    for name in ("tau", "be", "eps_p", "dtau_ddF", "plastic"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(expected, name))
+    # Read-only input (numba types it apart from writeable arrays).
+    frozen = dF.copy()
+    frozen.setflags(write=False)
+    np.testing.assert_array_equal(mat.update(frozen, be_n, eps_p_n).tau, expected.tau)
+    # Integer input is converted: ΔF = I on bᵉ = I is the stress-free state.
+    ints = np.broadcast_to(np.eye(3, dtype=np.int64), (3, 3, 3))
+    out = mat.update(ints, ints, np.zeros(3, dtype=np.int64), tangent=False)
+    assert np.all(out.tau == 0.0) and np.all(out.be == np.eye(3)) and out.dtau_ddF is None
+    HenckyElastic(E, NU).update(dF[:0], be_n[:0], eps_p_n[:0])
+    # Every call above ran the one compiled specialisation.
+    assert len(_return_map_kernel._kernel.signatures) == 1
