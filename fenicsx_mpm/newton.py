@@ -48,7 +48,6 @@ class NewtonOptions:
     atol: float = 0.0
     max_iterations: int = 25
     max_backtracks: int = 6
-    line_search: str = "halving"
 
 
 @dataclass
@@ -104,6 +103,7 @@ def solve_increment(
     lift = prescribed and not evaluated
     if not evaluated:
         system.clear_increment()
+    alpha = 0.5  # the step length the line search accepted last (the first trial is 1)
     try:
         for it in range(options.max_iterations + 2):
             first = lift and it == 0
@@ -130,7 +130,8 @@ def solve_increment(
                 evaluated = False
             else:
                 delta = _solve(system, solver, -system.r[system.free])
-                history.backtracks += _line_search(system, history, delta, norm, options)
+                halvings, alpha = _line_search(system, history, delta, norm, options, alpha)
+                history.backtracks += halvings
                 evaluated = True
             history.solves += 1
     except StepFailure as err:
@@ -176,21 +177,25 @@ def _line_search(
     delta: np.ndarray,
     norm0: float,
     options: NewtonOptions,
-) -> int:
+    alpha_last: float,
+) -> tuple[int, float]:
     """Add a Newton correction, halved until the out-of-balance force decreases.
 
     Near a limit load the perfectly plastic tangent is nearly singular across a thin band,
     and the full correction can overshoot so far that Newton never recovers. The
     correction is halved while the normalised out-of-balance force is not below ``norm0``,
     its value before the correction (at most ``options.max_backtracks`` times; the last
-    trial is kept). A correction that already reduces the force is taken unchanged, so
-    the quadratic convergence near the solution is kept. On exit ``system`` holds the
-    evaluation at the new Δu.
+    trial is kept). The first trial is twice the step length accepted last (at most the
+    full correction): where the band needs damped steps it needs them for several
+    iterations, and trying the full correction each time costs an evaluation per halving;
+    after two accepted trials the full correction is tried again, so the quadratic
+    convergence near the solution is kept. On exit ``system`` holds the evaluation at the
+    new Δu.
 
     Returns:
-        How many times the correction was halved.
+        How many times the correction was halved, and the step length taken.
     """
-    alpha = system.add_correction(delta)
+    alpha = system.add_correction(delta, min(1.0, 2.0 * alpha_last))
     halvings = 0
     while True:
         try:
@@ -201,15 +206,7 @@ def _line_search(
                 raise
             norm = np.inf
         if norm < norm0 or halvings >= options.max_backtracks:
-            return halvings
+            return halvings, alpha
         halvings += 1
-        if options.line_search == "quadratic" and np.isfinite(norm):
-            # Minimiser of the parabola through ‖r(0)‖², its slope −2‖r(0)‖² along a Newton
-            # direction, and ‖r(α)‖², kept within [0.1 α, 0.5 α].
-            f0, fa = norm0**2, norm**2
-            new = f0 * alpha**2 / (fa - f0 + 2.0 * f0 * alpha)
-            new = min(max(new, 0.1 * alpha), 0.5 * alpha)
-        else:
-            new = 0.5 * alpha
-        system.add_correction(delta, new - alpha, max_halvings=0)
-        alpha = new
+        system.add_correction(delta, -0.5 * alpha, max_halvings=0)
+        alpha *= 0.5
