@@ -16,20 +16,23 @@ __all__ = ["moduli", "segment_sums"]
 def segment_sums(
     values: np.ndarray, weights: np.ndarray, starts: np.ndarray, rows: np.ndarray, out: np.ndarray
 ) -> None:
-    """``out[rows[s]] += Σ_{i in segment s} weights[i] · values[i]`` over sorted segments.
+    """``out[rows[s]] = Σ_{i in segment s} weights[i] · values[i]`` over sorted segments.
 
     Args:
         values: ``shape=(n, k)``, rows grouped by segment.
         weights: ``shape=(n,)``.
         starts: First row of each segment, increasing, ``shape=(m,)``.
         rows: Output row of each segment, ``shape=(m,)``.
-        out: Accumulated in place, ``shape=(num_rows, k)``.
+        out: Its rows ``rows`` are overwritten, the others left as they are,
+            ``shape=(num_rows, k)``.
     """
     n, k = values.shape
     m = starts.size
     for s in range(m):
         end = starts[s + 1] if s + 1 < m else n
         r = rows[s]
+        for j in range(k):
+            out[r, j] = 0.0
         for i in range(starts[s], end):
             w = weights[i]
             for j in range(k):
@@ -45,7 +48,8 @@ def moduli(
     P: np.ndarray,
     ratio: np.ndarray,
     fbar: bool,
-) -> np.ndarray:
+    out: np.ndarray,
+) -> None:
     """Per-child tangent moduli Â_ikml = ∂P_ik/∂H_ml of the finite-strain forms.
 
     Â = Σ_j M_kj (A L)_ij,ml − M_km P_il with L = ∂ΔF̄/∂H: δ_am Fg⁻¹_lb for F, and
@@ -60,12 +64,9 @@ def moduli(
         P: Force densities S Mᵀ, ``shape=(n, 3, 3)``.
         ratio: (ΔJ̄/ΔJ)^{1/3} (read only for F̄), ``shape=(n,)``.
         fbar: Whether ΔF̄ is the F̄-patch modification.
-
-    Returns:
-        ``shape=(n, 3, 3, 3, 3)``.
+        out: Filled with Â, ``shape=(n, 3, 3, 3, 3)``.
     """
     n = A.shape[0]
-    out = np.empty((n, 3, 3, 3, 3))
     L = np.empty((9, 9))
     AL = np.empty((9, 9))
     for e in range(n):
@@ -91,4 +92,3 @@ def moduli(
                         for j in range(3):
                             s += M[e, k, j] * AL[i * 3 + j, m * 3 + l]
                         out[e, i, k, m, l] = s
-    return out

@@ -388,6 +388,7 @@ def hencky_von_mises_return_map(
     K: float,
     rho_y: float,
     tangent: bool,
+    out: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
     """Hencky–von Mises return map and consistent tangent of ``n`` particles.
 
@@ -403,6 +404,9 @@ def hencky_von_mises_return_map(
         K: Bulk modulus K.
         rho_y: Yield strength ρ_y (``inf``: never yields).
         tangent: Whether to compute ``dtau_ddF``.
+        out: Arrays to write into instead of allocating (``tau``, ``be``, ``eps_p``,
+            ``dtau_ddF``, ``plastic``, C-contiguous, of the output shapes): a solver that
+            evaluates the same particles many times saves the page faults of fresh memory.
 
     Returns:
         ``(tau, be, eps_p, dtau_ddF, plastic)`` as in
@@ -415,12 +419,16 @@ def hencky_von_mises_return_map(
     be_n = np.require(be_n, dtype=np.float64, requirements="CAW")
     eps_p_n = np.require(eps_p_n, dtype=np.float64, requirements="CAW")
     n = dF.shape[0]
-    tau = np.empty((n, 3, 3))
-    be = np.empty((n, 3, 3))
-    eps_p = np.empty(n)
-    plastic = np.empty(n, dtype=np.bool_)
-    # Same array type with or without the tangent: one compiled specialisation.
-    dtau = np.empty((n if tangent else 0, 3, 3, 3, 3))
+    if out is not None:
+        tau, be, eps_p, plastic = out["tau"], out["be"], out["eps_p"], out["plastic"]
+        dtau = out["dtau_ddF"] if tangent else np.empty((0, 3, 3, 3, 3))
+    else:
+        tau = np.empty((n, 3, 3))
+        be = np.empty((n, 3, 3))
+        eps_p = np.empty(n)
+        plastic = np.empty(n, dtype=np.bool_)
+        # Same array type with or without the tangent: one compiled specialisation.
+        dtau = np.empty((n if tangent else 0, 3, 3, 3, 3))
     # The kernel sees ∂τ_ij/∂ΔF_kl as (n, 9, 9): row 3i + j, column 3k + l.
     _kernel(
         dF,

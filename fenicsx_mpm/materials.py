@@ -124,6 +124,10 @@ class Material(abc.ABC):
     """
 
     small_strain: bool = False
+    accepts_out: bool = False
+    """Whether :meth:`update` takes ``out=``, a dict of preallocated C-contiguous outputs
+    (``tau``, ``be``, ``eps_p``, ``dtau_ddF``, ``plastic``) that it fills and returns
+    instead of allocating; the solver then reuses them across Newton iterations."""
 
     @abc.abstractmethod
     def update(
@@ -232,6 +236,7 @@ class HenckyVonMises(Material):
     rho_y: float
 
     small_strain = False
+    accepts_out = True
 
     def __post_init__(self) -> None:
         lame_parameters(self.E, self.nu)
@@ -285,6 +290,7 @@ class HenckyVonMises(Material):
         eps_p_n: np.ndarray,
         *,
         tangent: bool = True,
+        out: dict | None = None,
     ) -> ConstitutiveUpdate:
         """Return-map one increment; see :meth:`Material.update`.
 
@@ -295,6 +301,8 @@ class HenckyVonMises(Material):
             eps_p_n: Accumulated plastic multiplier at the start of the step,
                 ``shape=(n,)``.
             tangent: Whether to compute ``dtau_ddF``.
+            out: Preallocated outputs to write into (``tau``, ``be``, ``eps_p``,
+                ``dtau_ddF``, ``plastic``; see :attr:`Material.accepts_out`).
 
         Returns:
             The stress, new state and (optionally) tangent. ``eps_p`` grows by
@@ -306,7 +314,7 @@ class HenckyVonMises(Material):
         dF, be_n, eps_p_n = self._check(dF, be_n, eps_p_n)
         _, mu, K = lame_parameters(self.E, self.nu)
         tau, be, eps_p, dtau, plastic = hencky_von_mises_return_map(
-            dF, be_n, eps_p_n, mu, K, float(self.rho_y), tangent
+            dF, be_n, eps_p_n, mu, K, float(self.rho_y), tangent, out
         )
         return ConstitutiveUpdate(tau=tau, be=be, eps_p=eps_p, dtau_ddF=dtau, plastic=plastic)
 

@@ -63,14 +63,19 @@ class ChildSums:
         self.starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]]) if s.size else s
         self.slots = s[self.starts]
         self.num_slots = num_slots
+        self._out: dict[int, np.ndarray] = {}
 
     def __call__(self, values: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """Per-child sums of ``weights · values`` (sorted order, ``shape=(n, k)``, ``(n,)``).
 
         Returns:
-            ``shape=(num_slots, k)``.
+            ``shape=(num_slots, k)``, overwritten by the next call with the same ``k``
+            (reusing the memory saves its page faults at every Newton iteration).
         """
-        out = np.zeros((self.num_slots, values.shape[1]))
+        k = values.shape[1]
+        if k not in self._out:  # children without particles stay 0
+            self._out[k] = np.zeros((self.num_slots, k))
+        out = self._out[k]
         values, weights = np.ascontiguousarray(values), np.ascontiguousarray(weights)
         segment_sums(values, weights, self.starts, self.slots, out)
         return out
@@ -142,8 +147,12 @@ class StepSystem:
         self.N = _ISO.tabulate(0, p.xi)[0, :, :, 0]
         self.fext = self._external_force(gravity)
         self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
+        # V₀ / |child|₀ per particle: the sums are then the densities the forms take.
+        self._density_weight = self._volume0 / self.vol_child[self.slot, 0]
+        self._outputs = None  # the return map's outputs, reused across iterations
+        self._moduli_out = None
         # The particle volume each child holds.
-        self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0]
+        self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0].copy()
         self._held = self.weight > 0
         _set_quadrature(forms.w, self.cells, self.weight[:, None] / self.vol_child)
         self.K = dolfinx.fem.petsc.create_matrix(self.compiled["tangent"])
@@ -264,8 +273,8 @@ class StepSystem:
         """Assemble K from the return-map tangent of the last :meth:`evaluate`."""
         sf, t = self.forms, self.timings
         with t.measure("child_sums"):
-            A = self.sums(self.update["dtau_ddF"].reshape(-1, 81), self._volume0)
-            A = (A / self.vol_child).reshape(-1, 9, 9)  # [ij, ab] = Σ V₀ ∂τ_ij/∂ΔF̄_ab / |e|₀
+            A = self.sums(self.update["dtau_ddF"].reshape(-1, 81), self._density_weight)
+            A = A.reshape(-1, 9, 9)  # [ij, ab] = Σ V₀ ∂τ_ij/∂ΔF̄_ab / |e|₀
         with t.measure("tangent_moduli"):
             _set_quadrature(sf.A, self.cells, self._moduli(A).reshape(-1, 81))
             if sf.fbar:
@@ -340,7 +349,10 @@ class StepSystem:
         if M is None:  # small strain: P = σ, H = ∇δu
             return A.reshape(-1, 3, 3, 3, 3)
         fbar = ratio is not None
-        return moduli(A, self._Pg, dF, M, self._P, ratio if fbar else dJ, fbar)
+        if self._moduli_out is None:
+            self._moduli_out = np.empty((A.shape[0], 3, 3, 3, 3))
+        moduli(A, self._Pg, dF, M, self._P, ratio if fbar else dJ, fbar, self._moduli_out)
+        return self._moduli_out
 
     def _fbar_densities(self, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-child densities of C (∂P/∂ΔJ̄) and B (W ΔJ ∂ΔJ-rate/∂H), each (n, 3, 3)."""
@@ -362,7 +374,19 @@ class StepSystem:
         keys = ("tau", "be", "eps_p", "dtau_ddF")
         if len(self.materials) == 1:
             (mat,) = self.materials.values()
-            upd = mat.update(dF, self._be_n, self._eps_p_n)
+            if getattr(mat, "accepts_out", False):
+                if self._outputs is None:
+                    n = dF.shape[0]
+                    self._outputs = {
+                        "tau": np.empty((n, 3, 3)),
+                        "be": np.empty((n, 3, 3)),
+                        "eps_p": np.empty(n),
+                        "dtau_ddF": np.empty((n, 3, 3, 3, 3)),
+                        "plastic": np.empty(n, dtype=np.bool_),
+                    }
+                upd = mat.update(dF, self._be_n, self._eps_p_n, out=self._outputs)
+            else:
+                upd = mat.update(dF, self._be_n, self._eps_p_n)
             return {k: getattr(upd, k) for k in keys}
         n = dF.shape[0]
         out = {
