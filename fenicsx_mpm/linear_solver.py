@@ -13,14 +13,47 @@ from petsc4py import PETSc
 
 import numpy as np
 
-__all__ = ["DEFAULT_PETSC_OPTIONS", "FreeDofSolver", "LinearSolveError"]
+__all__ = [
+    "DEFAULT_PETSC_OPTIONS",
+    "DIRECT_MAX_DOFS",
+    "ITERATIVE_PETSC_OPTIONS",
+    "FreeDofSolver",
+    "LinearSolveError",
+    "default_petsc_options",
+]
 
 DEFAULT_PETSC_OPTIONS: dict[str, str] = {
     "ksp_type": "preonly",
     "pc_type": "lu",
     "pc_factor_mat_solver_type": "mumps",
 }
-"""Options of the default solver: MUMPS LU."""
+"""Options of the default solver up to :data:`DIRECT_MAX_DOFS`: MUMPS LU."""
+
+ITERATIVE_PETSC_OPTIONS: dict[str, object] = {
+    "ksp_type": "gmres",
+    "ksp_rtol": 1e-10,
+    "ksp_max_it": 2000,
+    "ksp_gmres_restart": 200,
+    "pc_type": "gamg",
+    "pc_gamg_threshold": 0.01,
+    "pc_gamg_reuse_interpolation": True,
+    "mg_levels_ksp_type": "chebyshev",
+    "mg_levels_pc_type": "jacobi",
+}
+"""GMRES + GAMG with the rigid-body near-nullspace, the default above :data:`DIRECT_MAX_DOFS`."""
+
+DIRECT_MAX_DOFS = 400_000
+"""Above this many DOFs the default is the iterative solver.
+
+Measured on a 24 GB machine (``bench/README.md``): MUMPS needed 14.9 GB at 350 k DOFs and its
+time per solve grows with slope 1.4, GAMG's with 1.1; on a plastic band (the vane) GAMG
+needs 3× its elastic iterations and MUMPS is 4–9× faster at 58 k DOFs. So MUMPS stays the
+default while its factors fit in memory, and GAMG takes over where they would not."""
+
+
+def default_petsc_options(num_dofs: int) -> dict:
+    """The default solver's options for a problem of ``num_dofs`` (global) DOFs."""
+    return dict(DEFAULT_PETSC_OPTIONS if num_dofs <= DIRECT_MAX_DOFS else ITERATIVE_PETSC_OPTIONS)
 
 
 class LinearSolveError(RuntimeError):
@@ -32,13 +65,21 @@ class FreeDofSolver:
 
     Args:
         comm: Communicator of the problem.
-        petsc_options: PETSc options (default :data:`DEFAULT_PETSC_OPTIONS`).
+        petsc_options: PETSc options (default: :func:`default_petsc_options` of
+            ``num_dofs``).
         prefix: Options prefix of the KSP.
+        num_dofs: Global DOFs of the problem, for the default solver.
     """
 
-    def __init__(self, comm: MPI.Comm, petsc_options: dict | None = None, prefix: str = "mpm_"):
+    def __init__(
+        self,
+        comm: MPI.Comm,
+        petsc_options: dict | None = None,
+        prefix: str = "mpm_",
+        num_dofs: int = 0,
+    ):
         self.comm = comm
-        opts = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
+        opts = default_petsc_options(num_dofs) if petsc_options is None else dict(petsc_options)
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
         db = PETSc.Options()
