@@ -86,7 +86,7 @@ from fenicsx_mpm import (
     rotation_matrix,
 )
 from fenicsx_mpm.forms import iso_element
-from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS
+from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS, ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh
 from fenicsx_mpm.subdivision import child_quadrature
 
@@ -96,19 +96,7 @@ AXIS = np.array([0.0, 0.0, 1.0])
 CENTRE = np.zeros(3)
 E, NU, RHO_Y = 1e8, 0.3, np.sqrt(3.0) * 1e4
 
-SOLVERS = {
-    "direct": None,  # MUMPS LU, the problem's default
-    "iterative": {
-        "ksp_type": "gmres",
-        "ksp_rtol": 1e-10,
-        "ksp_max_it": 2000,
-        "ksp_gmres_restart": 200,
-        "pc_type": "gamg",
-        "pc_gamg_threshold": 0.01,
-        "mg_levels_ksp_type": "chebyshev",
-        "mg_levels_pc_type": "jacobi",
-    },
-}
+SOLVERS = {"direct": dict(DEFAULT_PETSC_OPTIONS), "iterative": ITERATIVE_PETSC_OPTIONS}
 
 # Parts of MPMProblem.timings; "search" is measured inside "particle_update", "step" is
 # the whole load step. "set_operator" and "ksp" (this benchmark's) split "solve".

@@ -39,22 +39,10 @@ import ufl
 
 from fenicsx_mpm import HenckyVonMises, MPMProblem, create_particles, fixed, prescribed_displacement
 from fenicsx_mpm.forms import iso_element
+from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS, ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.subdivision import child_quadrature
 
-SOLVERS = {
-    "direct": {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"},
-    "iterative": {
-        "ksp_type": "gmres",
-        "ksp_rtol": 1e-10,
-        "ksp_max_it": 2000,
-        "ksp_gmres_restart": 200,
-        "pc_type": "gamg",
-        "pc_gamg_threshold": 0.01,
-        "pc_gamg_reuse_interpolation": True,
-        "mg_levels_ksp_type": "chebyshev",
-        "mg_levels_pc_type": "jacobi",
-    },
-}
+SOLVERS = {"direct": DEFAULT_PETSC_OPTIONS, "iterative": ITERATIVE_PETSC_OPTIONS}
 E, NU, RHO_Y = 1e3, 0.3, 400.0
 
 
