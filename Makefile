@@ -1,6 +1,7 @@
 # fenicsx_mpm: set-up, demo, tests.
 #   make demo   - set up .venv (once) and run the main demo at its small default size
 #   make test   - set up .venv (once) and run the test suite serially and on 2 MPI ranks
+#   make test-mpi3 - the MPI-sensitive tests on 3 ranks (run by .ci/run)
 # With an existing DOLFINx 0.11 (conda-forge, Docker): make test EXTRAS=test,demos VENV_FLAGS=--system-site-packages
 
 VENV ?= .venv
@@ -12,7 +13,7 @@ STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NP ?= 2
 OUT ?= out
 
-.PHONY: setup demo test test-serial test-mpi lint bench clean
+.PHONY: setup demo test test-serial test-mpi test-mpi3 lint bench clean
 
 setup: $(STAMP)
 
@@ -32,6 +33,17 @@ test-serial: $(STAMP)
 
 test-mpi: $(STAMP)
 	$(VENV)/bin/mpiexec -n $(NP) $(PY) -m mpi4py -m pytest -q -p no:cacheprovider
+
+# Tests whose outcome depends on how cells and particles are split between ranks. The F̄
+# case of the serial/parallel migration test is left out: that reset-grid shear amplifies
+# the run-to-run round-off of the parallel LU on 3 ranks to ~1e-6 in positions (two 3-rank
+# runs differ by as much), above its 1e-9 tolerance.
+MPI3_TESTS ?= tests/test_bad_input.py tests/test_checkpoint.py tests/test_generation.py \
+	tests/test_io.py tests/test_migration.py tests/test_projection.py tests/test_resources.py \
+	tests/test_search.py 'tests/test_problem.py::test_parallel_run_equals_serial_run_with_migration[F]'
+
+test-mpi3: $(STAMP)
+	$(VENV)/bin/mpiexec -n 3 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider $(MPI3_TESTS)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -41,16 +41,19 @@
 #   (largest |σ_p − σ(Y_p)| / ρ₀ g l₀ per mesh), ``crossed`` (fraction of
 #   particles not in their initial cell at the end, per mesh), ``top_displacement``
 #   (mean final u_y of the particles in the top layer of children vs
-#   ``top_displacement_exact``), ``newton_iterations`` (per mesh, per step).
+#   ``top_displacement_exact``), ``newton_iterations`` (per mesh, per step),
+#   ``failed_at_step`` (per mesh, ``null`` if every step converged); ``error``: why
+#   the demo failed (a refused argument or the first run that stopped), ``null`` if
+#   it did not; a failed demo exits with status 1 and that reason on stderr.
 # * ``column_<F|Fbar>_particles.xdmf``: particles of the finest mesh per load step.
 # * ``sigma_yy.png`` (σ_yy against Y on the finest mesh, particles and exact line)
 #   and ``convergence.png`` (e against h, with the slope-1 guide).
 
 # %%
 import argparse
-import json
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from mpi4py import MPI
 
@@ -59,8 +62,8 @@ import numpy as np
 import dolfinx
 
 from fenicsx_mpm.boundary import fixed
-from fenicsx_mpm.generation import create_particles
-from fenicsx_mpm.io import ParticleWriter
+from fenicsx_mpm.generation import create_particles, particle_rule
+from fenicsx_mpm.io import ParticleWriter, check_writable_folder, exit_failed, write_json
 from fenicsx_mpm.materials import HenckyElastic
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
 
@@ -95,11 +98,76 @@ parser.add_argument("--out", type=Path, default=Path("out/column_self_weight"))
 args = parser.parse_args()
 if args.paper:
     args.refinements = [2, 4, 8, 16]
-if args.steps < 1 or min(args.refinements) < 1 or len(set(args.refinements)) < 2:
-    parser.error("--steps must be ≥ 1 and --refinements needs two or more distinct N ≥ 1")
-
 comm = MPI.COMM_WORLD
-args.out.mkdir(parents=True, exist_ok=True)
+
+
+# %% [markdown]
+# Every argument is checked before any work. A refused argument, or a load step that
+# does not converge, ends the demo with exit status 1 and one line on stderr saying why;
+# ``summary.json`` records the failure (``error``, ``failed_at_step`` per mesh).
+
+
+# %%
+def argument_errors() -> list[str]:
+    """What is wrong with the arguments, one message per argument naming it."""
+    errors = []
+
+    def need(ok: bool, flag: str, what: str, value) -> None:
+        if not ok:
+            errors.append(f"{flag} must be {what}, got {value!r}")
+
+    for flag, value in (
+        ("--height", args.height),
+        ("--width", args.width),
+        ("--E", args.E),
+        ("--rho", args.rho),
+    ):
+        need(np.isfinite(value) and value > 0.0, flag, "finite and > 0", value)
+    need(
+        0.0 < args.load < 1.0 / np.e, "--load", "in (0, 1/e) (no static solution beyond)", args.load
+    )
+    need(0.0 <= args.small_load < 1.0 / np.e, "--small-load", "in [0, 1/e)", args.small_load)
+    need(args.steps >= 1, "--steps", "≥ 1", args.steps)
+    need(
+        min(args.refinements) >= 1 and len(set(args.refinements)) >= 2,
+        "--refinements",
+        "two or more distinct N ≥ 1",
+        args.refinements,
+    )
+    try:
+        particle_rule(args.rule)
+    except ValueError as err:
+        errors.append(f"--rule: {err}")
+    return errors
+
+
+def fail(reason: str, summary: dict | None = None) -> NoReturn:
+    """End the demo on every rank: summary.json (if given), one line on stderr, status 1."""
+    exit_failed(comm, reason, summary=summary, summary_path=args.out / "summary.json", indent=2)
+
+
+def parameters() -> dict:
+    """The run's parameters as recorded in summary.json."""
+    return {
+        "height": args.height,
+        "width": args.width,
+        "E": args.E,
+        "rho": args.rho,
+        "load": args.load,
+        "small_load": args.small_load,
+        "steps": args.steps,
+        "refinements": args.refinements,
+        "rule": args.rule,
+        "ranks": comm.size,
+    }
+
+
+try:
+    check_writable_folder(comm, args.out, "--out")
+except ValueError as err:
+    fail(str(err))  # no summary.json: there is nowhere to write it
+if errors := argument_errors():
+    fail("; ".join(errors), {"parameters": parameters()})
 l0, w = args.height, args.width
 material = HenckyElastic(E=args.E, nu=0.0)
 formulations = ["F", "Fbar"] if args.formulation == "both" else [args.formulation]
@@ -140,9 +208,6 @@ def top_exact(g: float) -> float:
     Y = 0.5 * l0 * (t + 1.0)
     return float(0.5 * l0 * wt @ (stretch_exact(Y, g) - 1.0))
 
-
-if not 0.0 < args.load < 1.0 / np.e or not 0.0 <= args.small_load < 1.0 / np.e:
-    parser.error("the loads must be in (0, 1/e): there is no static solution beyond")
 
 # %% [markdown]
 # ## One analysis
@@ -209,8 +274,9 @@ def run(formulation: str, N: int, g: float, *, write: bool = False) -> dict:
             r = prob.solve_step()
         except ConvergenceError as err:
             failed = k
+            failures.append(f"{formulation}, N = {N}: {err}")
             if comm.rank == 0:
-                print(f"{formulation}, N = {N}: {err}")
+                print(failures[-1])
             break
         iterations.append(r.iterations)
         if writer is not None:
@@ -295,6 +361,7 @@ def study(load: float, *, write: bool) -> tuple[dict, dict]:
 
 
 t0 = time.perf_counter()
+failures: list[str] = []  # every run that stopped at a load step that did not converge
 results, finest = study(args.load, write=True)
 small = study(args.small_load, write=False)[0] if args.small_load > 0 else None
 elapsed = time.perf_counter() - t0
@@ -323,28 +390,19 @@ elapsed = time.perf_counter() - t0
 # %%
 if comm.rank == 0:
     summary = {
-        "parameters": {
-            "height": l0,
-            "width": w,
-            "E": args.E,
-            "rho": args.rho,
-            "load": args.load,
-            "small_load": args.small_load,
-            "steps": args.steps,
-            "refinements": args.refinements,
-            "rule": args.rule,
-            "ranks": comm.size,
-        },
+        "parameters": parameters(),
         **results,
         "small_load_study": small,
         "run_time_s": elapsed,
+        "error": failures[0] if failures else None,
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(args.out / "summary.json", summary, indent=2)
     for name, study_results in (("load", results), ("small load", small or {})):
         for form in formulations if study_results else []:
             r = study_results[form]
             errors = ", ".join(f"{x:.2e}" for x in r["error"])
-            print(f"{name:10s} {form:5s} rate {r['rate']:.2f} (errors {errors})")
+            rate = "n/a" if r["rate"] is None else f"{r['rate']:.2f}"
+            print(f"{name:10s} {form:5s} rate {rate} (errors {errors})")
     print(f"summary: {args.out / 'summary.json'} ({elapsed:.1f} s)")
 
     import matplotlib
@@ -389,3 +447,7 @@ if comm.rank == 0:
     fig.tight_layout()
     fig.savefig(args.out / "convergence.png", dpi=130)
     plt.close(fig)
+
+# %%
+if failures:
+    fail(failures[0])

@@ -40,13 +40,16 @@
 # * ``differences.png``: bar plot of the relative differences (log scale).
 # * ``displacements.xdmf``: ``u_fe``, ``u_mpm`` (child centroids) and one
 #   ``u_<case>`` per other case, on the mesh of children.
+# * ``error`` in summary.json: why the demo failed (a refused argument, or the
+#   child-centroid step failing), ``null`` if it did not; a failed demo exits with
+#   status 1 and that reason on one line of stderr.
 
 # %%
 import argparse
-import json
 import time
 import warnings
 from pathlib import Path
+from typing import NoReturn
 
 from mpi4py import MPI
 
@@ -59,8 +62,8 @@ import ufl
 
 from fenicsx_mpm.boundary import fixed, prescribed_displacement
 from fenicsx_mpm.forms import iso_element
-from fenicsx_mpm.generation import create_particles
-from fenicsx_mpm.io import MeshWriter
+from fenicsx_mpm.generation import create_particles, particle_rule
+from fenicsx_mpm.io import MeshWriter, check_writable_folder, exit_failed, write_json
 from fenicsx_mpm.materials import LinearElastic
 from fenicsx_mpm.migration import migrate_particles
 from fenicsx_mpm.particles import ParticleSet
@@ -95,9 +98,74 @@ parser.add_argument("--out", type=Path, default=Path("out/fe_comparison"))
 args = parser.parse_args()
 if args.paper:
     args.n = [16, 4, 4]
-
 comm = MPI.COMM_WORLD
-args.out.mkdir(parents=True, exist_ok=True)
+
+
+# %% [markdown]
+# Every argument is checked before any work. A refused argument, or a failed
+# child-centroid step (the comparison itself), ends the demo with exit status 1 and one
+# line on stderr saying why; ``summary.json`` records it (``error``).
+
+
+# %%
+def parse_list(text: str, kind) -> list:
+    """Comma-separated items of ``text`` converted by ``kind`` (blanks skipped)."""
+    return [kind(item.strip()) for item in text.split(",") if item.strip()]
+
+
+def argument_errors() -> list[str]:
+    """What is wrong with the arguments, one message per argument naming it."""
+    errors = []
+
+    def need(ok: bool, flag: str, what: str, value) -> None:
+        if not ok:
+            errors.append(f"{flag} must be {what}, got {value!r}")
+
+    need(np.isfinite(args.length) and args.length > 0.0, "--length", "finite and > 0", args.length)
+    need(min(args.n) >= 1, "--n", "three counts ≥ 1", args.n)
+    need(np.isfinite(args.E) and args.E > 0.0, "--E", "finite and > 0", args.E)
+    need(-1.0 < args.nu < 0.5, "--nu", "in (-1, 0.5)", args.nu)
+    need(np.isfinite(args.rho) and args.rho > 0.0, "--rho", "finite and > 0", args.rho)
+    need(bool(np.all(np.isfinite(args.g))), "--g", "finite", args.g)
+    need(bool(np.isfinite(args.tip)), "--tip", "finite", args.tip)
+    for rule in parse_list(args.rules, str):
+        try:
+            particle_rule(rule)
+        except ValueError as err:
+            errors.append(f"--rules: {err}")
+    try:
+        shifts = parse_list(args.shifts, float)
+        need(all(np.isfinite(shifts)), "--shifts", "finite numbers", args.shifts)
+    except ValueError:
+        errors.append(f"--shifts must be comma-separated numbers, got {args.shifts!r}")
+    return errors
+
+
+def fail(reason: str, summary: dict | None = None) -> NoReturn:
+    """End the demo on every rank: summary.json (if given), one line on stderr, status 1."""
+    exit_failed(comm, reason, summary=summary, summary_path=args.out / "summary.json", indent=2)
+
+
+def parameters() -> dict:
+    """The run's parameters as recorded in summary.json."""
+    return {
+        "length": args.length,
+        "cells": args.n,
+        "E": args.E,
+        "nu": args.nu,
+        "rho": args.rho,
+        "g": list(args.g),
+        "tip": args.tip,
+        "ranks": comm.size,
+    }
+
+
+try:
+    check_writable_folder(comm, args.out, "--out")
+except ValueError as err:
+    fail(str(err))  # no summary.json: there is nowhere to write it
+if errors := argument_errors():
+    fail("; ".join(errors), {"parameters": parameters()})
 L = args.length
 msh = dolfinx.mesh.create_box(
     comm, [[0.0, 0.0, 0.0], [L, 1.0, 1.0]], args.n, dolfinx.mesh.CellType.tetrahedron
@@ -243,9 +311,9 @@ t0 = time.perf_counter()
 cases: dict[str, ParticleSet] = {
     "child-centroid": create_particles(msh, "child-centroid", density=args.rho)
 }
-for rule in [r.strip() for r in args.rules.split(",") if r.strip()]:
+for rule in parse_list(args.rules, str):
     cases[f"rule:{rule}"] = create_particles(msh, rule, density=args.rho)
-for s in [float(s) for s in args.shifts.split(",") if s.strip()]:
+for s in parse_list(args.shifts, float):
     cases[f"moved:{s:g}"] = moved_particles(s)
 
 increments, differences, tips, counts, lost = {}, {}, {}, {}, {}
@@ -290,16 +358,7 @@ max_rel = differences.pop("child-centroid")
 max_fe = max_displacement(u_fe.x.array)
 if comm.rank == 0:
     summary = {
-        "parameters": {
-            "length": L,
-            "cells": args.n,
-            "E": args.E,
-            "nu": args.nu,
-            "rho": args.rho,
-            "g": list(g),
-            "tip": args.tip,
-            "ranks": comm.size,
-        },
+        "parameters": parameters(),
         "max_rel_difference": max_rel,
         "differences": differences,
         "max_displacement_fe": max_fe,
@@ -307,9 +366,13 @@ if comm.rank == 0:
         "num_particles": counts,
         "num_lost": lost,
         "run_time_s": elapsed,
+        "error": None if max_rel is not None else "the child-centroid MPM step failed",
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"child-centroid MPM vs FE: max rel. difference {max_rel:.3e}")
+    write_json(args.out / "summary.json", summary, indent=2)
+    print(
+        "child-centroid MPM vs FE: max rel. difference "
+        f"{'failed' if max_rel is None else f'{max_rel:.3e}'}"
+    )
     for name, d in differences.items():
         print(f"{name:18s} vs FE: {'failed' if d is None else f'{d:.3e}'}")
     print(f"summary: {args.out / 'summary.json'} ({elapsed:.1f} s)")
@@ -334,3 +397,7 @@ if comm.rank == 0:
     fig.tight_layout()
     fig.savefig(args.out / "differences.png", dpi=130)
     plt.close(fig)
+
+# %%
+if max_rel is None:
+    fail("the child-centroid MPM step failed (see the output above)")

@@ -58,11 +58,18 @@
 #   exact discrete equilibrium), ``tau22_analytical``, ``reaction_top``,
 #   ``newton_iterations``, ``cuts``, ``residuals``), ``max_rel_error_mean``
 #   (over all steps), ``max_rel_error_mean_plastic``, ``spread`` (max − min per
-#   step), ``converged_steps``, ``failed_at_step`` (``null`` if all converged);
+#   step), ``converged_steps``, ``failed_at_step`` (``null`` if all converged),
+#   ``failure`` (why it failed, or ``null``);
 #   ``paper_claim`` (F̄'s spread below F's at every plastic step, and each mean
 #   within 1 % of analytical: ``fbar_spread_smaller``, ``mean_within_1pct``);
 #   ``rule_comparison.<rule>.<F|Fbar>`` with ``max_rel_error_mean``,
-#   ``max_spread``, ``final_mean``, ``converged_steps``.
+#   ``max_spread``, ``final_mean``, ``converged_steps``; ``error``: why the demo
+#   failed (a refused argument, or the first failure of a main run), ``null`` if it
+#   did not. A failed demo exits with status 1 and that reason on one line of stderr;
+#   ``restarted_from`` (``{formulation: step of the checkpoint or null}``) and
+#   ``checkpoints`` (``{formulation: checkpoint folder or null}``).
+# * ``checkpoint_<F|Fbar>/`` with ``--checkpoint-every K``: the last checkpoint of each
+#   main run (``manifest.json`` and one ``.npz`` per rank; ``--restart OUT`` continues).
 # * ``particles_<F|Fbar>.xdmf`` (particle time series, with ``tau22``) and
 #   ``mesh_<F|Fbar>.xdmf`` (the grid displacement ``u`` on the initial grid of
 #   children: use ParaView's *Warp By Vector*).
@@ -72,9 +79,9 @@
 
 # %%
 import argparse
-import json
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from mpi4py import MPI
 
@@ -84,10 +91,19 @@ import dolfinx
 import dolfinx.fem
 
 from fenicsx_mpm.boundary import fixed, prescribed_displacement
-from fenicsx_mpm.generation import create_particles
-from fenicsx_mpm.io import MeshWriter, ParticleWriter
+from fenicsx_mpm.checkpoint import CheckpointError, find_checkpoint, read_manifest
+from fenicsx_mpm.generation import create_particles, particle_rule
+from fenicsx_mpm.io import (
+    MeshWriter,
+    ParticleWriter,
+    check_writable_folder,
+    exit_failed,
+    offscreen_pyvista,
+    write_json,
+)
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import create_five_tet_cube, cube_boundary_facets
+from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
 from fenicsx_mpm.subdivision import CHILD_NODES
@@ -117,18 +133,137 @@ parser.add_argument(
 )
 parser.add_argument("--rtol", type=float, default=1e-9, help="Newton tolerance")
 parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+parser.add_argument(
+    "--checkpoint-every",
+    type=int,
+    default=0,
+    metavar="K",
+    help="checkpoint the main runs every K steps and at the last, in OUT/checkpoint_<F|Fbar> "
+    "(0: never)",
+)
+parser.add_argument(
+    "--restart",
+    type=Path,
+    default=None,
+    metavar="PATH",
+    help="continue the main runs from the checkpoints in PATH (a previous OUT, or one "
+    "checkpoint folder) up to --steps in all; a formulation without one starts afresh",
+)
 parser.add_argument("--out", type=Path, default=Path("out/uniaxial_stretch"))
 args = parser.parse_args()
 if args.paper:
     args.steps = 20
-if args.steps < 1 or args.du <= 0.0:
-    parser.error("--steps must be ≥ 1 and --du > 0")
-
 comm = MPI.COMM_WORLD
-args.out.mkdir(parents=True, exist_ok=True)
 formulations = ["F", "Fbar"] if args.formulation == "both" else [args.formulation]
+compare_rules = [r.strip() for r in args.compare.split(",") if r.strip()]
+
+# %% [markdown]
+# ## Refusing bad input, reporting failure
+#
+# Every argument is checked before any work; a refused argument, or a run that fails
+# (a load step that does not converge even after its cuts), ends the demo with exit
+# status 1, one line on stderr saying why, and a ``summary.json`` that records the
+# failure (``error``) and the steps that did converge.
+
+
+# %%
+def argument_errors() -> list[str]:
+    """What is wrong with the arguments, one message per argument naming it."""
+    errors = []
+
+    def need(ok: bool, flag: str, what: str, value) -> None:
+        if not ok:
+            errors.append(f"{flag} must be {what}, got {value!r}")
+
+    need(np.isfinite(args.E) and args.E > 0.0, "--E", "finite and > 0", args.E)
+    need(-1.0 < args.nu < 0.5, "--nu", "in (-1, 0.5)", args.nu)
+    need(args.rho_y > 0.0, "--rho-y", "> 0", args.rho_y)
+    need(np.isfinite(args.edge) and args.edge > 0.0, "--edge", "finite and > 0", args.edge)
+    need(np.isfinite(args.du) and args.du > 0.0, "--du", "finite and > 0", args.du)
+    need(args.steps >= 1, "--steps", "≥ 1", args.steps)
+    need(np.isfinite(args.rtol) and args.rtol > 0.0, "--rtol", "finite and > 0", args.rtol)
+    need(args.checkpoint_every >= 0, "--checkpoint-every", "≥ 0", args.checkpoint_every)
+    if args.restart is not None and not args.restart.is_dir():
+        errors.append(f"--restart must be a folder of checkpoints, got {str(args.restart)!r}")
+    for flag, rules in (("--rule", [args.rule]), ("--compare", compare_rules)):
+        for rule in rules:
+            try:
+                particle_rule(rule)
+            except ValueError as err:
+                errors.append(f"{flag}: {err}")
+    return errors
+
+
+def fail(reason: str, summary: dict | None = None) -> NoReturn:
+    """End the demo on every rank: summary.json (if given), one line on stderr, status 1."""
+    exit_failed(comm, reason, summary=summary, summary_path=args.out / "summary.json", indent=2)
+
+
+def parameters() -> dict:
+    """The run's parameters as recorded in summary.json."""
+    tau_y = float(np.sqrt(1.5) * args.rho_y)
+    return {
+        "E": args.E,
+        "nu": args.nu,
+        "rho_y": args.rho_y,
+        "tau_y": tau_y,
+        "stretch_yield": float(np.exp(tau_y / args.E)) if args.E > 0 else None,
+        "edge": args.edge,
+        "du": args.du,
+        "steps": args.steps,
+        "rule": args.rule,
+        "ranks": comm.size,
+    }
+
+
+try:
+    check_writable_folder(comm, args.out, "--out")
+except ValueError as err:
+    fail(str(err))  # no summary.json: there is nowhere to write it
+if errors := argument_errors():
+    fail(
+        "; ".join(errors),
+        {
+            "parameters": parameters(),
+            "children_occupancy": None,
+            "formulations": {},
+            "paper_claim": None,
+            "rule_comparison": {},
+            "run_time_s": 0.0,
+        },
+    )
 material = HenckyVonMises(E=args.E, nu=args.nu, rho_y=args.rho_y)
 tau_y = material.tau_y  # √(3/2) ρ_y
+
+# %% [markdown]
+# ## Checkpoints and restart
+#
+# With ``--checkpoint-every K`` each main run writes its full state (particles, grid,
+# step counter, Newton predictor, settings) and its step history to
+# ``OUT/checkpoint_<F|Fbar>`` every K steps and after the last, replacing the previous
+# checkpoint atomically (``MPMProblem.checkpoint``). ``--restart PATH`` continues each
+# formulation from its checkpoint in PATH up to ``--steps`` in all; the summary then holds
+# the whole history from step 1, as an uninterrupted run's does (bit for bit on the same
+# number of ranks). The XDMF series of a restarted run start at the restart step.
+
+
+# %%
+def restart_folder(formulation: str) -> Path | None:
+    """The checkpoint in ``--restart`` of a formulation, or ``None``."""
+    return None if args.restart is None else find_checkpoint(args.restart, formulation, comm)
+
+
+restarts: dict[str, int] = {}  # the step each formulation restarts from
+try:
+    for form in formulations:
+        if (folder := restart_folder(form)) is not None:
+            restarts[form] = read_manifest(folder, comm)["step"]
+except CheckpointError as err:
+    fail(f"--restart: {err}")
+if args.restart is not None and not restarts:
+    fail(f"--restart: no checkpoint of {' or '.join(formulations)} in {str(args.restart)!r}")
+if beyond := {f: k for f, k in restarts.items() if k > args.steps}:
+    fail(f"--restart: the checkpoints are at steps {beyond}, beyond --steps {args.steps}")
 
 # %% [markdown]
 # ## The analytical curve
@@ -231,15 +366,23 @@ def run(
             gather(comm, np.zeros(len(particles))),
         )
     }
+    steps, failed, failure = [], None, None
+    checkpoints = None
+    if write and args.checkpoint_every > 0:
+        checkpoints = args.out / f"checkpoint_{formulation}"
+    if write and formulation in restarts:
+        history = prob.restore(restart_folder(formulation))
+        steps = history["steps"] if comm.rank == 0 else []
+
     u = dolfinx.fem.Function(V, name="u")
     pw = mw = None
     if write:
+        t = float(prob.step_index)
         pw = ParticleWriter(comm, args.out / f"particles_{formulation}.xdmf")
         mw = MeshWriter(args.out / f"mesh_{formulation}.xdmf", msh)
-        pw.write(0.0, prob.particles, extra={"tau22": prob.particles.tau[:, 1, 1]})
-        mw.write(0.0, [u])
-
-    steps, failed = [], None
+        pw.write(t, prob.particles, extra={"tau22": prob.particles.tau[:, 1, 1]})
+        u.x.array[:] = prob.forms.Ug.x.array
+        mw.write(t, [u])
 
     def record(result):
         p = prob.particles
@@ -249,34 +392,37 @@ def run(
             pw.write(float(result.step), p, extra={"tau22": p.tau[:, 1, 1]})
             u.x.array[:] = prob.forms.Ug.x.array
             mw.write(float(result.step), [u])
-        if comm.rank != 0:
-            return
-        stretch = 1.0 + result.step * args.du / args.edge
-        q25, q75 = np.percentile(tau22, [25, 75])
-        steps.append(
-            {
-                "step": result.step,
-                "stretch": stretch,
-                "tau22_mean": float(tau22.mean()),
-                "tau22_min": float(tau22.min()),
-                "tau22_max": float(tau22.max()),
-                "tau22_q25": float(q25),
-                "tau22_q75": float(q75),
-                "tau22_weighted": float(v0 @ tau22 / v0.sum()),
-                "tau22_analytical": float(analytical_tau22(np.array(stretch))),
-                "reaction_top": float(result.reactions["top"][1]),
-                "newton_iterations": int(result.iterations),
-                "cuts": int(result.cuts),
-                "residuals": [float(r) for r in result.residuals],
-            }
-        )
+        if comm.rank == 0:
+            stretch = 1.0 + result.step * args.du / args.edge
+            q25, q75 = np.percentile(tau22, [25, 75])
+            steps.append(
+                {
+                    "step": result.step,
+                    "stretch": stretch,
+                    "tau22_mean": float(tau22.mean()),
+                    "tau22_min": float(tau22.min()),
+                    "tau22_max": float(tau22.max()),
+                    "tau22_q25": float(q25),
+                    "tau22_q75": float(q75),
+                    "tau22_weighted": float(v0 @ tau22 / v0.sum()),
+                    "tau22_analytical": float(analytical_tau22(np.array(stretch))),
+                    "reaction_top": float(result.reactions["top"][1]),
+                    "newton_iterations": int(result.iterations),
+                    "cuts": int(result.cuts),
+                    "residuals": [float(r) for r in result.residuals],
+                }
+            )
+        k = args.checkpoint_every
+        if checkpoints is not None and (result.step % k == 0 or result.step == args.steps):
+            prob.checkpoint(checkpoints, user_data={"steps": steps} if comm.rank == 0 else None)
 
     try:
-        prob.solve(args.steps, callback=record, progress=progress)
-    except ConvergenceError as err:
-        failed = err.step
+        prob.solve(args.steps - prob.step_index, callback=record, progress=progress)
+    except (ConvergenceError, LostParticlesError) as err:
+        failed = getattr(err, "step", prob.step_index + 1)
+        failure = f"{formulation}/{rule}: {err}"
         if comm.rank == 0:
-            print(f"{formulation}/{rule}: {err}")
+            print(failure, flush=True)
     snapshots["end"] = (
         child_grid(prob),
         gather(comm, prob.particles.x),
@@ -298,6 +444,7 @@ def run(
         "spread": [s["tau22_max"] - s["tau22_min"] for s in steps],
         "converged_steps": len(steps),
         "failed_at_step": failed,
+        "failure": failure,
         "num_particles": int(snapshots["start"][1].shape[0]),
     }
     return stats, snapshots
@@ -317,10 +464,13 @@ t0 = time.perf_counter()
 occ = occupancy(make_particles(create_five_tet_cube(comm, edge=args.edge), args.rule))
 results, snaps = {}, {}
 for form in formulations:
-    results[form], snaps[form] = run(form, args.rule, write=True, progress=not args.no_progress)
+    try:
+        results[form], snaps[form] = run(form, args.rule, write=True, progress=not args.no_progress)
+    except CheckpointError as err:  # nothing of the checkpoint is changed
+        fail(f"--restart: {err}", {"parameters": parameters(), "formulations": results})
 
 comparison = {}
-for rule in [r.strip() for r in args.compare.split(",") if r.strip()]:
+for rule in compare_rules:
     if rule == args.rule or comm.rank != 0:
         continue
     comparison[rule] = {}
@@ -408,38 +558,45 @@ if comm.rank == 0 and len(formulations) == 2:
 # Fig. 4 of the paper: for each formulation the range (light), the quartiles
 # (dark), the mean (line) and the analytical curve (black).
 
+
 # %%
+def fmt(value, spec: str) -> str:
+    """``value`` formatted with ``spec``, or "n/a" for a missing value (no converged step)."""
+    return "n/a" if value is None else format(value, spec)
+
+
+# A run of the main rule that failed makes the demo fail (after its summary and plots).
+failures = comm.bcast(
+    [r["failure"] for r in results.values() if r["failure"]] if comm.rank == 0 else None, root=0
+)
 if comm.rank == 0:
     summary = {
-        "parameters": {
-            "E": args.E,
-            "nu": args.nu,
-            "rho_y": args.rho_y,
-            "tau_y": tau_y,
-            "stretch_yield": stretch_yield,
-            "edge": args.edge,
-            "du": args.du,
-            "steps": args.steps,
-            "rule": args.rule,
-            "ranks": comm.size,
-        },
+        "parameters": {**parameters(), "tau_y": tau_y, "stretch_yield": stretch_yield},
         "children_occupancy": occ,
         "formulations": results,
         "paper_claim": claim,
         "rule_comparison": comparison,
         "run_time_s": elapsed,
+        "error": failures[0] if failures else None,
+        "restarted_from": {f: restarts.get(f) for f in formulations},
+        "checkpoints": {
+            f: str(args.out / f"checkpoint_{f}") if args.checkpoint_every > 0 else None
+            for f in formulations
+        },
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(args.out / "summary.json", summary, indent=2)
     for form, r in results.items():
         print(
             f"{form:5s} {args.rule}: {r['converged_steps']} steps, max rel. error of the mean "
-            f"{r['max_rel_error_mean']:.3e}, largest spread {max(r['spread'] or [0]):.3g}"
+            f"{fmt(r['max_rel_error_mean'], '.3e')}, largest spread "
+            f"{max(r['spread'] or [0]):.3g}"
         )
     for rule, c in comparison.items():
         for form, v in c.items():
             print(
-                f"{form:5s} {rule}: max rel. error of the mean {v['max_rel_error_mean']:.3e}, "
-                f"largest spread {v['max_spread']:.3g}"
+                f"{form:5s} {rule}: max rel. error of the mean "
+                f"{fmt(v['max_rel_error_mean'], '.3e')}, "
+                f"largest spread {fmt(v['max_spread'], '.3g')}"
             )
     if claim is not None:
         print(f"paper claim: {claim}")
@@ -486,9 +643,7 @@ if comm.rank == 0:
 # %%
 if comm.rank == 0:
     try:
-        import pyvista
-
-        pyvista.OFF_SCREEN = True
+        pyvista = offscreen_pyvista()
         panels = [("start", snaps[formulations[0]]["start"])]
         panels += [
             (f"step {results[f]['converged_steps']}, {f}", snaps[f]["end"]) for f in formulations
@@ -524,3 +679,7 @@ if comm.rank == 0:
         plotter.close()
     except Exception as err:  # no pyvista or no rendering: the run itself is complete
         print(f"mesh_particles.png not written ({type(err).__name__}: {err})")
+
+# %%
+if failures:
+    fail(failures[0])

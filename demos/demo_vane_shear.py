@@ -60,13 +60,21 @@
 #   profile's peak}`);
 # * `run_time` (`{formulation: seconds}`), `total_time`, `steps`, `dtheta`, `mesh`,
 #   `parents`, `particles`, `rule`, `solver`, `ranks`, `failed` (`{formulation: message
-#   or null}`).
+#   or null}`), `error` (why the demo failed: a refused argument or mesh, or the first
+#   formulation that failed; `null` if none did). A demo that fails exits with status 1
+#   and that reason on one line of stderr; an input refused before any work writes a
+#   summary.json with the parameters, `torque` (empty), `failed` and `error` only;
+# * `restarted_from` (`{formulation: step of the checkpoint or null}`) and `checkpoints`
+#   (`{formulation: checkpoint folder or null}`).
+#
+# With `--checkpoint-every K`, `checkpoint_<formulation>/` holds the last checkpoint of
+# each run (`manifest.json` and one `.npz` per rank); `--restart OUT` continues from it.
 
 # %%
 import argparse
-import json
 import time
 from pathlib import Path
+from typing import NoReturn
 
 from mpi4py import MPI
 
@@ -76,10 +84,19 @@ import dolfinx
 import dolfinx.fem
 
 from fenicsx_mpm.boundary import fixed, prescribed_rotation
-from fenicsx_mpm.generation import create_particles
-from fenicsx_mpm.io import MeshWriter, ParticleWriter
+from fenicsx_mpm.checkpoint import CheckpointError, find_checkpoint, read_manifest
+from fenicsx_mpm.generation import create_particles, particle_rule
+from fenicsx_mpm.io import (
+    MeshWriter,
+    ParticleWriter,
+    check_writable_folder,
+    exit_failed,
+    offscreen_pyvista,
+    write_json,
+)
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh
+from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
 from fenicsx_mpm.projection import project_dg0, project_p1
@@ -92,6 +109,13 @@ CENTRE = np.zeros(3)
 
 SOLVERS = {
     "direct": None,  # MUMPS LU, the problem's default
+    # SuperLU_dist LU: on several ranks, unlike MUMPS, bit-reproducible from run to run, so
+    # a parallel restart can be compared with an uninterrupted run to round-off.
+    "superlu_dist": {
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "superlu_dist",
+    },
     "iterative": {
         "ksp_type": "gmres",
         "ksp_rtol": 1e-10,
@@ -145,22 +169,28 @@ parser.add_argument(
     "(overrides --mesh/--steps)",
 )
 parser.add_argument("--paper-steps", type=int, default=24, help="steps of the --paper run")
+parser.add_argument(
+    "--checkpoint-every",
+    type=int,
+    default=0,
+    metavar="K",
+    help="checkpoint every K steps and at the last, in OUT/checkpoint_<F|Fbar> (0: never)",
+)
+parser.add_argument(
+    "--restart",
+    type=Path,
+    default=None,
+    metavar="PATH",
+    help="continue from the checkpoints in PATH (a previous OUT, or one checkpoint folder) "
+    "up to --steps in all; a formulation without one starts afresh",
+)
 args = parser.parse_args()
 if args.paper:
     args.mesh, args.steps = "layered", args.paper_steps
     args.late_after = 6  # 6 steps of 5e-5 past the limit, then 1e-4 (to 2.1e-3 rad)
-if args.steps < 1 or not args.dtheta > 0.0:
-    parser.error("--steps must be ≥ 1 and --dtheta > 0")
-if args.dtheta_late is not None and not args.dtheta_late > 0.0:
-    parser.error("--dtheta-late must be > 0")
-# Rotation increment of each step.
-increments = np.full(args.steps, args.dtheta)
-if args.dtheta_late is not None:
-    increments[args.late_after :] = args.dtheta_late
 
 comm = MPI.COMM_WORLD
 rank0 = comm.rank == 0
-args.out.mkdir(parents=True, exist_ok=True)
 formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulation]
 
 
@@ -171,10 +201,130 @@ def log(*a) -> None:
 
 
 # %% [markdown]
+# ## Refusing bad input, reporting failure
+#
+# Every argument (and the mesh file) is checked before any work. A refused input, or a
+# formulation whose run fails (a step that does not converge after its cuts, particles
+# leaving the mesh), ends the demo with exit status 1 and one line on stderr saying why;
+# ``summary.json`` is still written and records the failure (``error``, ``failed``) and
+# every step that converged.
+
+
+# %%
+def argument_errors() -> list[str]:
+    """What is wrong with the arguments, one message per argument naming it."""
+    errors = []
+
+    def need(ok: bool, flag: str, what: str, value) -> None:
+        if not ok:
+            errors.append(f"{flag} must be {what}, got {value!r}")
+
+    finite_positive = "finite and > 0"
+    need(np.isfinite(args.dtheta) and args.dtheta > 0.0, "--dtheta", finite_positive, args.dtheta)
+    need(
+        np.isfinite(args.dtheta_late) and args.dtheta_late > 0.0,
+        "--dtheta-late",
+        finite_positive,
+        args.dtheta_late,
+    )
+    need(args.steps >= 1, "--steps", "≥ 1", args.steps)
+    need(args.late_after >= 0, "--late-after", "≥ 0", args.late_after)
+    need(np.isfinite(args.E) and args.E > 0.0, "--E", finite_positive, args.E)
+    need(-1.0 < args.nu < 0.5, "--nu", "in (-1, 0.5)", args.nu)
+    need(args.rho_y > 0.0, "--rho-y", "> 0", args.rho_y)
+    need(args.max_iterations >= 1, "--max-iterations", "≥ 1", args.max_iterations)
+    need(args.write_every >= 0, "--write-every", "≥ 0", args.write_every)
+    need(args.checkpoint_every >= 0, "--checkpoint-every", "≥ 0", args.checkpoint_every)
+    if args.restart is not None and not args.restart.is_dir():
+        errors.append(f"--restart must be a folder of checkpoints, got {str(args.restart)!r}")
+    try:
+        particle_rule(args.rule)
+    except ValueError as err:
+        errors.append(f"--rule: {err}")
+    return errors
+
+
+def fail(reason: str, summary: dict | None = None) -> NoReturn:
+    """End the demo on every rank: summary.json (if given), one line on stderr, status 1."""
+    exit_failed(comm, reason, summary=summary, summary_path=args.out / "summary.json")
+
+
+def parameters() -> dict:
+    """The run's parameters as recorded in summary.json."""
+    return {
+        "mesh": str(args.mesh),
+        "rule": args.rule,
+        "solver": args.solver,
+        "ranks": comm.size,
+        "steps": args.steps,
+        "dtheta": args.dtheta,
+        "dtheta_late": args.dtheta_late,
+        "late_after": args.late_after,
+        "E": args.E,
+        "nu": args.nu,
+        "rho_y": args.rho_y,
+    }
+
+
+def input_summary(reason: str) -> dict:
+    """summary.json of a run refused before any work: its parameters and the failure."""
+    return {**parameters(), "torque": {}, "failed": {f: reason for f in formulations}}
+
+
+try:
+    check_writable_folder(comm, args.out, "--out")
+except ValueError as err:
+    fail(str(err))  # no summary.json: there is nowhere to write it
+if errors := argument_errors():
+    fail("; ".join(errors), input_summary("; ".join(errors)))
+# Rotation increment of each step.
+increments = np.full(args.steps, args.dtheta)
+increments[args.late_after :] = args.dtheta_late
+
+# %% [markdown]
+# ## Checkpoints and restart
+#
+# With ``--checkpoint-every K`` each formulation's run writes its full state and its step
+# history to ``OUT/checkpoint_<F|Fbar>`` every K steps and after the last
+# (``MPMProblem.checkpoint``, replacing the previous checkpoint atomically). ``--restart
+# PATH`` continues each formulation from its checkpoint in PATH up to ``--steps`` in all:
+# the boundary conditions of the checkpoint's step are set, the state restored
+# (``MPMProblem.restore`` checks mesh, settings and boundary conditions), and the summary
+# holds the whole history from step 1. On the same number of ranks the continuation is
+# bit for bit that of an uninterrupted run (with MUMPS on more than one rank, whose
+# parallel factorisation is not reproducible, to ~1e-11; ``--solver superlu_dist`` is).
+# The XDMF series of a restarted run start at the restart step.
+
+
+# %%
+def restart_folder(formulation: str) -> Path | None:
+    """The checkpoint in ``--restart`` of a formulation, or ``None``."""
+    return None if args.restart is None else find_checkpoint(args.restart, formulation, comm)
+
+
+restarts: dict[str, int] = {}  # the step each formulation restarts from
+try:
+    for form in formulations:
+        if (folder := restart_folder(form)) is not None:
+            restarts[form] = read_manifest(folder, comm)["step"]
+except CheckpointError as err:
+    fail(f"--restart: {err}", input_summary(f"--restart: {err}"))
+if args.restart is not None and not restarts:
+    reason = f"--restart: no checkpoint of {' or '.join(formulations)} in {str(args.restart)!r}"
+    fail(reason, input_summary(reason))
+if beyond := {f: k for f, k in restarts.items() if k > args.steps}:
+    reason = f"--restart: the checkpoints are at steps {beyond}, beyond --steps {args.steps}"
+    fail(reason, input_summary(reason))
+
+
+# %% [markdown]
 # ## Mesh, material and the analytical references
 
 # %%
-msh, cell_tags, facet_tags = load_vane_mesh(comm, args.mesh)
+try:
+    msh, cell_tags, facet_tags = load_vane_mesh(comm, args.mesh)
+except ValueError as err:
+    fail(f"--mesh: {err}", input_summary(f"--mesh: {err}"))
 num_parents = msh.topology.index_map(3).size_global
 material = HenckyVonMises(E=args.E, nu=args.nu, rho_y=args.rho_y)
 c_u = material.c_u
@@ -282,6 +432,22 @@ def run(formulation: str) -> dict:
         )
 
     set_bcs(increments[0])
+    rec = {
+        "torque": [0.0],
+        "newton_iterations": [],
+        "residuals": [],
+        "cuts": [],
+        "backtracks": [],
+        "failed": None,
+    }
+    first = 1
+    if formulation in restarts:
+        first = restarts[formulation] + 1
+        if first > 1:  # the conditions of the checkpoint's step, as when it was written
+            set_bcs(increments[first - 2])
+        rec = prob.restore(restart_folder(formulation))["record"]
+        log(f"{formulation}: restarted after step {first - 1}")
+    checkpoints = args.out / f"checkpoint_{formulation}" if args.checkpoint_every > 0 else None
     blade = next(bc for bc in prob.bcs if bc.name == "blade")
     blade_owned = blade.nodes[blade.nodes < V.dofmap.index_map.size_local]
 
@@ -307,22 +473,14 @@ def run(formulation: str) -> dict:
         writers[0].write(angle, fields)
         writers[1].write(angle, p, extra={"u": u_p, "sigma_rtheta": sigma_rtheta(p)})
 
-    rec = {
-        "torque": [0.0],
-        "newton_iterations": [],
-        "residuals": [],
-        "cuts": [],
-        "backtracks": [],
-        "failed": None,
-    }
     if writers:
-        write(0.0)
-    for step in range(1, args.steps + 1):
+        write(prob.motion.angle)
+    for step in range(first, args.steps + 1):
         if step > 1 and increments[step - 1] != increments[step - 2]:
             set_bcs(increments[step - 1])
         try:
             result = prob.solve_step()
-        except ConvergenceError as err:
+        except (ConvergenceError, LostParticlesError) as err:
             rec["failed"] = str(err)
             log(f"{formulation}: step {step} failed: {err}")
             break
@@ -355,6 +513,9 @@ def run(formulation: str) -> dict:
         k = args.write_every
         if writers and ((k > 0 and step % k == 0) or step == args.steps):
             write(prob.motion.angle)
+        k = args.checkpoint_every
+        if checkpoints is not None and (step % k == 0 or step == args.steps):
+            prob.checkpoint(checkpoints, user_data={"record": rec})
     rec["run_time"] = time.perf_counter() - t0
     rec["profile"] = plastic_profile(prob.particles)
     rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
@@ -380,9 +541,7 @@ def soil_section(prob: MPMProblem, formulation: str) -> str | None:
     if not rank0:
         return None
     try:
-        import pyvista as pv
-
-        pv.OFF_SCREEN = True
+        pv = offscreen_pyvista()
         points = np.concatenate(xs).reshape(-1, 3)
         cells = np.arange(points.shape[0]).reshape(-1, 4)
         grid = pv.UnstructuredGrid({pv.CellType.TETRA: cells}, points)
@@ -421,19 +580,9 @@ def report(records: dict, total_time: float) -> None:
     rotation = [0.0, *np.cumsum(increments)[: nsteps - 1].tolist()]
     centres = 0.5 * (PROFILE_EDGES[1:] + PROFILE_EDGES[:-1]) / R_V
     summary = {
-        "mesh": str(args.mesh),
+        **parameters(),
         "parents": int(num_parents),
         "particles": {f: r["particles"] for f, r in records.items()},
-        "rule": args.rule,
-        "solver": args.solver,
-        "ranks": comm.size,
-        "steps": args.steps,
-        "dtheta": args.dtheta,
-        "dtheta_late": args.dtheta_late,
-        "late_after": args.late_after,
-        "E": args.E,
-        "nu": args.nu,
-        "rho_y": args.rho_y,
         "c_u": c_u,
         "r_v": R_V,
         "H": HEIGHT,
@@ -462,8 +611,14 @@ def report(records: dict, total_time: float) -> None:
         "run_time": {f: r["run_time"] for f, r in records.items()},
         "total_time": total_time,
         "failed": {f: r["failed"] for f, r in records.items()},
+        "restarted_from": {f: restarts.get(f) for f in records},
+        "checkpoints": {
+            f: str(args.out / f"checkpoint_{f}") if args.checkpoint_every > 0 else None
+            for f in records
+        },
+        "error": next((f"{f}: {r['failed']}" for f, r in records.items() if r["failed"]), None),
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_json(args.out / "summary.json", summary)
     for f, r in records.items():
         print(
             f"{f}: T_final/T_lim = {summary['torque_ratio_final'][f]:.4f}, "
@@ -511,5 +666,11 @@ def report(records: dict, total_time: float) -> None:
 t_start = time.perf_counter()
 records = {}
 for formulation in formulations:
-    records[formulation] = run(formulation)
+    try:
+        records[formulation] = run(formulation)
+    except CheckpointError as err:  # a refused restart: nothing of the checkpoint is changed
+        fail(f"--restart: {err}", input_summary(f"--restart: {err}"))
     report(records, time.perf_counter() - t_start)
+failed = [f"{f}: {r['failed']}" for f, r in records.items() if r["failed"]]
+if failed:
+    fail(failed[0])

@@ -16,7 +16,7 @@ from importlib.metadata import PackageNotFoundError, version
 # other order fails to load libmpi.
 from mpi4py import MPI  # noqa: F401  (import order matters)
 
-from fenicsx_mpm import meshes
+from fenicsx_mpm import checkpoint, meshes
 from fenicsx_mpm.boundary import (
     DisplacementBC,
     fixed,
@@ -25,6 +25,7 @@ from fenicsx_mpm.boundary import (
     prescribed_rotation,
     rotation_matrix,
 )
+from fenicsx_mpm.checkpoint import CheckpointError
 from fenicsx_mpm.generation import create_particles, particle_rule
 from fenicsx_mpm.io import MeshWriter, ParticleWriter
 from fenicsx_mpm.materials import (
@@ -53,6 +54,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0"
 
 __all__ = [
+    "CheckpointError",
     "ConstitutiveUpdate",
     "ConvergenceError",
     "DisplacementBC",
@@ -73,6 +75,7 @@ __all__ = [
     "WalkingSearch",
     "__version__",
     "build_neighbour_table",
+    "checkpoint",
     "create_particles",
     "create_search",
     "fixed",

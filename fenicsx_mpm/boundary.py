@@ -16,6 +16,7 @@ import numpy as np
 import dolfinx
 import dolfinx.fem
 
+from fenicsx_mpm.motion import check_vector, is_finite_number
 from fenicsx_mpm.search import RigidMotion
 
 __all__ = [
@@ -69,17 +70,42 @@ class DisplacementBC:
         return inc[:, list(self.components)].ravel()
 
 
-def _nodes_on_facets(V: dolfinx.fem.FunctionSpace, facets: np.ndarray) -> np.ndarray:
+def _nodes_on_facets(V: dolfinx.fem.FunctionSpace, facets: np.ndarray, name: str) -> np.ndarray:
+    """Nodes of ``V`` on local ``facets``, which are refused unless local facet indices.
+
+    That the facets select a node on some rank is checked by ``MPMProblem.set_bcs``
+    (collectively: one rank may legitimately hold none of them).
+    """
     msh = V.mesh
     fdim = msh.topology.dim - 1
+    msh.topology.create_entities(fdim)
+    imap = msh.topology.index_map(fdim)
+    num_local = imap.size_local + imap.num_ghosts
+    f = np.asarray(facets)
+    if f.ndim != 1 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+        raise ValueError(
+            f"boundary condition {name!r}: facets must be a 1D array of local facet indices, "
+            f"got shape {f.shape} and dtype {f.dtype}"
+        )
+    if f.size and (f.min() < 0 or f.max() >= num_local):
+        raise ValueError(
+            f"boundary condition {name!r}: facet indices must be in [0, {num_local}), got "
+            f"[{f.min()}, {f.max()}]"
+        )
     msh.topology.create_connectivity(fdim, msh.topology.dim)
-    return dolfinx.fem.locate_dofs_topological(V, fdim, np.asarray(facets, dtype=np.int32))
+    return dolfinx.fem.locate_dofs_topological(V, fdim, f.astype(np.int32))
 
 
-def _check_components(components: Sequence[int]) -> tuple[int, ...]:
-    comps = tuple(sorted(set(int(c) for c in components)))
+def _check_components(components: Sequence[int], name: str) -> tuple[int, ...]:
+    try:
+        comps = tuple(sorted(set(int(c) for c in components)))
+    except (TypeError, ValueError):
+        comps = ()
     if not comps or any(c not in (0, 1, 2) for c in comps):
-        raise ValueError(f"components must be a non-empty subset of (0, 1, 2), got {components}")
+        raise ValueError(
+            f"boundary condition {name!r}: components must be a non-empty subset of "
+            f"(0, 1, 2), got {components!r}"
+        )
     return comps
 
 
@@ -92,7 +118,10 @@ def fixed(
 ) -> DisplacementBC:
     """Zero increments (a fixed support; one or two components make a roller)."""
     return DisplacementBC(
-        name, _nodes_on_facets(V, facets), _check_components(components), lambda x, s: 0.0
+        name,
+        _nodes_on_facets(V, facets, name),
+        _check_components(components, name),
+        lambda x, s: 0.0,
     )
 
 
@@ -109,8 +138,13 @@ def prescribed(
     ``x`` are the nodes' positions at the start of the step and ``fraction`` the part of
     the load step being taken (1 unless the step is cut).
     """
+    if not callable(increment):
+        raise ValueError(
+            f"boundary condition {name!r}: increment must be a function increment(x, "
+            f"fraction), got {increment!r}"
+        )
     return DisplacementBC(
-        name, _nodes_on_facets(V, facets), _check_components(components), increment
+        name, _nodes_on_facets(V, facets, name), _check_components(components, name), increment
     )
 
 
@@ -123,9 +157,12 @@ def prescribed_displacement(
     name: str = "prescribed",
 ) -> DisplacementBC:
     """A uniform increment per load step (``shape=(3,)``) on the constrained components."""
-    inc = np.asarray(increment_per_step, dtype=np.float64).reshape(3)
+    inc = check_vector(increment_per_step, f"boundary condition {name!r}: increment_per_step")
     return DisplacementBC(
-        name, _nodes_on_facets(V, facets), _check_components(components), lambda x, s: s * inc
+        name,
+        _nodes_on_facets(V, facets, name),
+        _check_components(components, name),
+        lambda x, s: s * inc,
     )
 
 
@@ -139,11 +176,15 @@ def prescribed_rotation(
     name: str = "rotation",
 ) -> DisplacementBC:
     """A rigid rotation of the nodes by ``angle_per_step`` per load step (all components)."""
-    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-    c = np.asarray(centre, dtype=np.float64)
+    what = f"boundary condition {name!r}:"
+    a = check_vector(axis, f"{what} axis", nonzero=True)
+    a = a / np.linalg.norm(a)
+    c = check_vector(centre, f"{what} centre")
+    if not is_finite_number(angle_per_step):
+        raise ValueError(f"{what} angle_per_step must be a finite number, got {angle_per_step!r}")
 
     def increment(x: np.ndarray, s: float) -> np.ndarray:
         R = rotation_matrix(a, s * angle_per_step)
         return (x - c) @ R.T + c - x
 
-    return DisplacementBC(name, _nodes_on_facets(V, facets), (0, 1, 2), increment, a, c)
+    return DisplacementBC(name, _nodes_on_facets(V, facets, name), (0, 1, 2), increment, a, c)

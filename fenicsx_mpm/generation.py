@@ -37,6 +37,7 @@ import numpy as np
 import basix
 import dolfinx
 
+from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import (
     check_parent_mesh,
@@ -352,13 +353,15 @@ def create_particles(
             :func:`particle_rule`); more than one region, an invalid region
             (ghost/out-of-range/repeated cells, tags of other dimension, wrong
             predicate shape) or a region with no cell on any rank; ``density`` or
-            ``material`` of the wrong shape; non-positive density.
+            ``material`` of the wrong shape; non-positive or non-finite density; degenerate
+            or inverted cells (:func:`~fenicsx_mpm.meshes.check_cells`).
 
     Note:
         Only the selected cells hold particles, so the mesh may be larger than the body.
     """
     check_parent_mesh(msh, "create_particles")
     points, weights = particle_rule(rule)
+    check_cells(msh, "create_particles")
     num_owned = msh.topology.index_map(3).size_local
     # Region and per-cell inputs are checked on every rank and refused on all of them
     # together, so a bad input on one rank cannot leave the others waiting in a collective.
@@ -366,8 +369,8 @@ def create_particles(
     try:
         sel = _select_cells(msh, cells, cell_tags, tags, predicate)
         rho = _per_cell(density, sel, num_owned, "density").astype(np.float64)
-        if np.any(rho <= 0.0):
-            raise ValueError("density must be positive")
+        if not np.all(np.isfinite(rho) & (rho > 0.0)):
+            raise ValueError("density must be finite and positive")
         mat = _per_cell(material, sel, num_owned, "material").astype(np.int32)
     except ValueError as e:
         error = str(e)

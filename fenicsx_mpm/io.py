@@ -18,12 +18,22 @@ cell-wise constants (DG0) are written as cell data on the 8 children of each par
 Open the ``.xdmf`` file in ParaView with the *Xdmf3 Reader T* (or *XDMF Reader*); the time
 steps appear in the animation toolbar. Particles are best shown with the *Point Gaussian*
 representation.
+
+Helpers shared by the writers, the checkpoints and the demos: :func:`check_writable_folder`
+(refuse an output folder that cannot be written, on every rank, before any work),
+:func:`write_json` (a JSON file replaced atomically), :func:`exit_failed` (end a failed run
+with its summary and a one-line reason) and :func:`offscreen_pyvista` (pyvista set up to
+render without a display).
 """
 
+import json
 import os
+import sys
+import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Self
+from types import ModuleType
+from typing import Any, NoReturn, Self
 from xml.etree import ElementTree as ET
 
 from mpi4py import MPI
@@ -39,7 +49,115 @@ import dolfinx.mesh
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import CHILD_NODES
 
-__all__ = ["DEFAULT_PARTICLE_FIELDS", "PARTICLE_FIELDS", "MeshWriter", "ParticleWriter"]
+__all__ = [
+    "DEFAULT_PARTICLE_FIELDS",
+    "PARTICLE_FIELDS",
+    "MeshWriter",
+    "ParticleWriter",
+    "check_writable_folder",
+    "exit_failed",
+    "offscreen_pyvista",
+    "write_json",
+]
+
+
+def check_writable_folder(comm: MPI.Comm, folder: str | Path, what: str = "output folder") -> Path:
+    """Create ``folder`` if needed and check that files can be created in it (collective).
+
+    Rank 0 makes the folder and creates and removes a file in it; its verdict is shared, so
+    every rank raises the same error instead of one rank failing while the others wait.
+
+    Args:
+        comm: Communicator of the ranks that will write.
+        folder: The folder.
+        what: What the folder is, for the message (e.g. ``"--out"``).
+
+    Returns:
+        The folder as a :class:`~pathlib.Path`.
+
+    Raises:
+        ValueError: If the folder cannot be created or written, naming it and why.
+    """
+    path = Path(folder)
+    error = None
+    if comm.rank == 0:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=path)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as err:
+            error = f"{what} {str(path)!r} cannot be written: {err.strerror or err}"
+    error = comm.bcast(error, root=0)
+    if error is not None:
+        raise ValueError(error)
+    return path
+
+
+def write_json(path: str | Path, data: Any, *, indent: int | None = 1) -> None:
+    """Write ``data`` as JSON, replacing ``path`` atomically (temporary file, fsync, rename).
+
+    A reader (or a run killed while writing) sees either the previous file or the new one,
+    never a truncated one. Call it on one rank.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=indent)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def exit_failed(
+    comm: MPI.Comm,
+    reason: str,
+    *,
+    summary: Mapping[str, Any] | None = None,
+    summary_path: str | Path | None = None,
+    indent: int | None = 1,
+) -> NoReturn:
+    """End a failed run on every rank: its summary, one line on stderr, exit status 1.
+
+    Collective (call it on every rank, with the same reason). Rank 0 writes ``summary``
+    with ``"error": reason`` added to ``summary_path`` (if both are given; atomically) and
+    the line ``<script>: error: <reason>`` to stderr, ``<script>`` the name of the running
+    script; then every rank exits with status 1.
+    """
+    if comm.rank == 0:
+        if summary is not None and summary_path is not None:
+            write_json(summary_path, {**summary, "error": reason}, indent=indent)
+        print(f"{Path(sys.argv[0]).name}: error: {reason}", file=sys.stderr, flush=True)
+    sys.exit(1)
+
+
+def offscreen_pyvista() -> ModuleType:
+    """Import pyvista set up to render off-screen, without a display.
+
+    On Linux without ``DISPLAY`` (or ``WAYLAND_DISPLAY``) VTK's default render window would
+    first try to open an X connection, fail with the warning "bad X server connection",
+    and only then fall back to EGL; asking for the EGL window at once renders the same
+    picture without the failed attempt. An explicit ``VTK_DEFAULT_OPENGL_WINDOW`` is kept.
+
+    Returns:
+        The ``pyvista`` module with ``pyvista.OFF_SCREEN = True``.
+
+    Raises:
+        ImportError: If pyvista is not installed.
+    """
+    headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if sys.platform.startswith("linux") and headless:
+        # Read by VTK when a render window is created, so it works after import too.
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista
+
+    pyvista.OFF_SCREEN = True
+    return pyvista
 
 
 def _von_mises(p: ParticleSet) -> np.ndarray:
@@ -95,9 +213,7 @@ class _Series:
         self.times: list[float] = []
         self._mode = "w"
         self.closed = False
-        if comm.rank == 0:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        comm.Barrier()
+        check_writable_folder(comm, path.parent, f"{name}: the output folder")
 
     def write_heavy(self, group: str, data: Mapping[str, np.ndarray]) -> dict[str, ET.Element]:
         """Write the local rows of each array as ``/group/name``; return their DataItems.

@@ -23,6 +23,7 @@ linear tetrahedra in the analysis.
 
 import os
 from pathlib import Path
+from xml.etree import ElementTree as ET
 
 from mpi4py import MPI
 
@@ -35,7 +36,9 @@ import dolfinx.mesh
 
 __all__ = [
     "CUBE_TAGS",
+    "DEGENERATE_TOL",
     "MESH_DIR",
+    "MESH_FILE_GRIDS",
     "VANE_BLADE",
     "VANE_BOTTOM",
     "VANE_LAYERED",
@@ -44,6 +47,7 @@ __all__ = [
     "VANE_SOIL",
     "VANE_TAGS",
     "VANE_TOP",
+    "check_cells",
     "create_five_tet_cube",
     "create_layered_vane_mesh",
     "create_named_vane_mesh",
@@ -100,6 +104,79 @@ VANE_LAYERED: dict[str, dict] = {
 layer of parents 0.015 r_v thick at ``r = r_v``) and ``layered-small`` (1 488 parents, one
 prism layer: the same first layer with coarse elements elsewhere, for quick runs and
 tests; not committed, generated in 0.1 s)."""
+
+
+DEGENERATE_TOL = 1e-10
+"""A cell is degenerate when its volume is below this times the cube of its longest edge
+(a regular tetrahedron has 0.118)."""
+
+
+def check_cells(msh: dolfinx.mesh.Mesh, user: str) -> None:
+    """Refuse a tetrahedral mesh with degenerate or inverted (folded) cells (collective).
+
+    * **Degenerate**: volume below :data:`DEGENERATE_TOL` times the cube of the cell's
+      longest edge (flat or collapsed cells: no inverse Jacobian, zero particle volume).
+    * **Inverted**: the mesh folds over itself, i.e. two cells sharing a facet lie on the
+      same side of it (their vertices opposite the facet are on the same side of its
+      plane). The sign of a single cell's Jacobian is not a defect (DOLFINx does not order
+      vertices by orientation), so inversion is a property of neighbours. Facets whose two
+      cells are on different ranks without a ghost layer are not checked.
+
+    Args:
+        msh: A tetrahedral mesh with affine geometry.
+        user: Who needs the mesh, for the message (e.g. ``"MPMProblem"``).
+
+    Raises:
+        ValueError: Naming how many cells are degenerate or inverted, and the first one's
+            (local index and) midpoint.
+    """
+    tdim = msh.topology.dim
+    num_owned = msh.topology.index_map(tdim).size_local
+    c2g = msh.geometry.dofmaps[0]  # same local vertex order as the topology (affine)
+    x = msh.geometry.x
+    error = None
+    v = x[c2g[:num_owned]]
+    edges = [(i, j) for i in range(4) for j in range(i + 1, 4)]
+    h = np.max([np.linalg.norm(v[:, i] - v[:, j], axis=1) for i, j in edges], axis=0)
+    volume = np.abs(np.linalg.det(v[:, 1:] - v[:, :1])) / 6.0
+    flat = np.flatnonzero(~(volume > DEGENERATE_TOL * h**3))
+    if flat.size:
+        error = (
+            f"{flat.size} degenerate cells (volume below {DEGENERATE_TOL:g} h³), the first "
+            f"cell {flat[0]} at {np.round(v[flat[0]].mean(axis=0), 6).tolist()}"
+        )
+    else:
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        msh.topology.create_connectivity(tdim - 1, 0)
+        f2c = msh.topology.connectivity(tdim - 1, tdim)
+        f2v = msh.topology.connectivity(tdim - 1, 0).array.reshape(-1, 3)
+        c2v = msh.topology.connectivity(tdim, 0).array.reshape(-1, 4)
+        counts = np.diff(f2c.offsets)
+        shared = np.flatnonzero(counts == 2)
+        cells = f2c.array[f2c.offsets[shared][:, None] + np.arange(2)]  # (m, 2)
+        geo_of_vertex = np.empty(int(c2v.max(initial=-1)) + 1, dtype=np.int64)
+        geo_of_vertex[c2v.ravel()] = c2g[: c2v.shape[0]].ravel()
+        face = x[geo_of_vertex[f2v[shared]]]  # (m, 3, 3)
+        # The vertex of each cell not on the facet: the vertex sums differ by exactly it.
+        opposite = (
+            c2v[cells].sum(axis=2, dtype=np.int64)
+            - f2v[shared].sum(axis=1, dtype=np.int64)[:, None]
+        )
+        normal = np.cross(face[:, 1] - face[:, 0], face[:, 2] - face[:, 0])
+        side = np.einsum("mi,mki->mk", normal, x[geo_of_vertex[opposite]] - face[:, None, 0])
+        folded = np.flatnonzero(side[:, 0] * side[:, 1] > 0.0)
+        if folded.size:
+            c = int(cells[folded[0], 1])
+            error = (
+                f"{folded.size} pairs of inverted cells (two cells on the same side of their "
+                f"shared facet: the mesh folds over itself), the first cell {c} at "
+                f"{np.round(x[c2g[c]].mean(axis=0), 6).tolist()}"
+            )
+    errors = msh.comm.allgather(error)
+    rank = next((r for r, e in enumerate(errors) if e is not None), None)
+    if rank is not None:
+        where = "" if msh.comm.size == 1 else f" (on rank {rank})"
+        raise ValueError(f"{user}: the mesh has {errors[rank]}{where}")
 
 
 def _tet_element():
@@ -560,7 +637,9 @@ def load_vane_mesh(
         ``(msh, cell_tags, facet_tags)`` with the tag ids of :data:`VANE_TAGS`.
 
     Raises:
-        ValueError: If ``name`` is neither a named mesh nor an existing file.
+        ValueError: If ``name`` is neither a named mesh nor an XDMF file of
+            :func:`write_mesh_with_tags` (missing, another format, grids or heavy data
+            missing), with the reason and the accepted formats.
     """
     if isinstance(name, str) and (name in VANE_SIZES or name in VANE_LAYERED):
         path = MESH_DIR / f"vane_{name}.xdmf"
@@ -576,9 +655,48 @@ def load_vane_mesh(
             return mesh_and_tags
         return _read_mesh_with_tags(comm, path)
     path = Path(name)
-    if not path.exists():
+    error = _mesh_file_error(path) if comm.rank == 0 else None
+    error = comm.bcast(error, root=0)  # every rank refuses, none is left waiting in the read
+    if error is not None:
         raise ValueError(
-            f"load_vane_mesh: {name!r} is not one of {sorted(VANE_SIZES | VANE_LAYERED)} "
-            "nor an existing file"
+            f"load_vane_mesh: {error}. Accepted: a named mesh "
+            f"({', '.join(sorted(VANE_SIZES | VANE_LAYERED))}) or an XDMF file written by "
+            "write_mesh_with_tags (grids 'mesh', 'cell_tags' and 'facet_tags', its .h5 file "
+            "beside it)"
         )
     return _read_mesh_with_tags(comm, path)
+
+
+MESH_FILE_GRIDS = ("mesh", "cell_tags", "facet_tags")
+"""Grids of an XDMF file written by :func:`write_mesh_with_tags`."""
+
+
+def _mesh_file_error(path: Path) -> str | None:
+    """Why ``path`` is not a mesh file of :func:`write_mesh_with_tags`, or ``None``.
+
+    Checked before DOLFINx reads the file, whose errors ("Unable to open HDF5 file") name
+    neither the file given nor what was expected.
+    """
+    if not path.exists():
+        return f"{str(path)!r} does not exist"
+    if not path.is_file():
+        return f"{str(path)!r} is not a file"
+    if path.suffix.lower() != ".xdmf":
+        return (
+            f"{str(path)!r} is not a mesh written by write_mesh_with_tags (not an XDMF file: "
+            f"suffix {path.suffix or 'none'!r})"
+        )
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as err:
+        return f"{str(path)!r} is not readable XDMF ({err})"
+    names = {g.get("Name") for g in root.iter("Grid")}
+    missing = [g for g in MESH_FILE_GRIDS if g not in names]
+    if missing:
+        return f"{str(path)!r} has no grid named {', '.join(map(repr, missing))}"
+    for item in root.iter("DataItem"):
+        if (item.get("Format") or "").upper() == "HDF" and item.text:
+            heavy = path.parent / item.text.strip().split(":")[0]
+            if not heavy.is_file():
+                return f"the heavy data of {str(path)!r}, {str(heavy)!r}, does not exist"
+    return None

@@ -13,6 +13,25 @@ import numpy as np
 __all__ = ["ParticleSet"]
 
 
+# Shape of one particle's entry of each field, and the fields holding integers.
+_TRAILING: dict[str, tuple[int, ...]] = {
+    "x": (3,),
+    "volume0": (),
+    "mass": (),
+    "cell": (),
+    "xi": (3,),
+    "child": (),
+    "gid": (),
+    "material": (),
+    "volume": (),
+    "F": (3, 3),
+    "be": (3, 3),
+    "tau": (3, 3),
+    "eps_p": (),
+}
+_INTEGER = ("cell", "child", "gid", "material")
+
+
 @dataclass
 class ParticleSet:
     """The material points owned by this rank.
@@ -31,6 +50,10 @@ class ParticleSet:
         xi: Reference coordinates in the parent cell, ``shape=(n, 3)``.
         material: Material id, ``shape=(n,)``.
         gid: Global particle id, stable through the analysis, ``shape=(n,)``.
+
+    Raises:
+        ValueError: If an array does not have the shape above (``n`` the rows of ``x``) or
+            ``cell``, ``child``, ``gid`` or ``material`` is not an integer array.
 
     Note:
         ``cell == -1`` means "no cell": the particle is outside the mesh.
@@ -51,6 +74,8 @@ class ParticleSet:
     eps_p: np.ndarray = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
+        if not isinstance(self.x, np.ndarray) or self.x.ndim != 2 or self.x.shape[1] != 3:
+            raise ValueError(f"ParticleSet.x must have shape (n, 3), got {np.shape(self.x)}")
         n = self.x.shape[0]
         eye = np.broadcast_to(np.eye(3), (n, 3, 3))
         defaults = {
@@ -66,8 +91,14 @@ class ParticleSet:
                 setattr(self, name, make())
         for f in fields(self):
             a = getattr(self, f.name)
-            if a.shape[0] != n:
-                raise ValueError(f"ParticleSet.{f.name} has {a.shape[0]} rows, expected {n}")
+            shape = (n, *_TRAILING[f.name])
+            if not isinstance(a, np.ndarray) or a.shape != shape:
+                raise ValueError(
+                    f"ParticleSet.{f.name} must have shape {shape} (n = {n} rows of x), got "
+                    f"{np.shape(a)}"
+                )
+            if f.name in _INTEGER and not (np.issubdtype(a.dtype, np.integer) or a.size == 0):
+                raise ValueError(f"ParticleSet.{f.name} must be integer, got dtype {a.dtype}")
 
     def __len__(self) -> int:
         return self.x.shape[0]

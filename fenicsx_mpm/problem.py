@@ -16,8 +16,10 @@ One load step of implicit quasi-static MPM:
 """
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -28,10 +30,13 @@ import dolfinx
 import dolfinx.la
 
 from fenicsx_mpm.boundary import DisplacementBC, rotation_matrix
+from fenicsx_mpm.checkpoint import restore_checkpoint, write_checkpoint
 from fenicsx_mpm.forms import StepForms, create_step_forms
 from fenicsx_mpm.linear_solver import FreeDofSolver
+from fenicsx_mpm.materials import Material
+from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
-from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion
+from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion, check_vector
 from fenicsx_mpm.newton import NewtonHistory, NewtonOptions, solve_increment
 from fenicsx_mpm.particle_update import boundary_reactions, update_particles
 from fenicsx_mpm.particles import ParticleSet
@@ -102,6 +107,109 @@ class StepResult:
         return [r for a in self.attempts if a.converged for r in a.residuals]
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+# Preconditioners with which a single application (ksp_type "preonly") solves the system.
+_DIRECT_PCS = ("lu", "cholesky", "qr", "redundant", "telescope", "mg", "gamg", "fieldsplit")
+
+
+def _check_petsc_options(options) -> None:
+    """Refuse PETSc options that name no solver, preconditioner or factor package.
+
+    Types are checked by setting them on throwaway objects, so what counts is what this
+    PETSc build has (the PyPI wheel has no hypre); a misspelt type would otherwise surface
+    only inside the first linear solve, as a PETSc error code.
+    """
+    if options is None:
+        return
+    if not isinstance(options, Mapping):
+        raise ValueError(
+            f"MPMProblem: petsc_options must be a dict of option names and values, got "
+            f"{type(options).__name__}"
+        )
+    for key, value in options.items():
+        if not isinstance(key, str) or not key or key.startswith("-"):
+            raise ValueError(
+                f"MPMProblem: petsc_options keys are option names without the leading '-', "
+                f"got {key!r}"
+            )
+        if _is_number(value) and not np.isfinite(value):
+            raise ValueError(f"MPMProblem: petsc_options[{key!r}] is not finite: {value!r}")
+    for key, make, what in (
+        ("ksp_type", PETSc.KSP, "Krylov solver (KSP)"),
+        ("pc_type", PETSc.PC, "preconditioner (PC)"),
+    ):
+        if key not in options:
+            continue
+        obj = make().create(PETSc.COMM_SELF)
+        try:
+            obj.setType(str(options[key]))
+        except PETSc.Error:
+            raise ValueError(
+                f"MPMProblem: petsc_options[{key!r}] = {options[key]!r} names no {what} of this "
+                "PETSc build"
+            ) from None
+        finally:
+            obj.destroy()
+    package = options.get("pc_factor_mat_solver_type")
+    if package is not None and str(package) != "petsc":
+        if not PETSc.Sys.hasExternalPackage(str(package)):
+            raise ValueError(
+                f"MPMProblem: petsc_options['pc_factor_mat_solver_type'] = {package!r} names no "
+                "factorisation package of this PETSc build (e.g. 'mumps', 'petsc')"
+            )
+    if str(options.get("ksp_type")) == "preonly":
+        pc = options.get("pc_type")
+        if pc is None or str(pc) not in _DIRECT_PCS:
+            raise ValueError(
+                f"MPMProblem: petsc_options: ksp_type 'preonly' with pc_type {pc!r} applies "
+                "the preconditioner once and solves nothing: use pc_type 'lu' (or a Krylov "
+                "ksp_type such as 'gmres')"
+            )
+
+
+def _checked_materials(material) -> dict:
+    """The materials by id, each refused unless a :class:`Material`."""
+    materials = material if isinstance(material, dict) else {0: material}
+    if not materials:
+        raise ValueError("MPMProblem: material: no material given")
+    for key, m in materials.items():
+        if isinstance(key, bool) or not isinstance(key, (int, np.integer)):
+            raise ValueError(f"MPMProblem: material ids must be integers, got {key!r}")
+        if not isinstance(m, Material):
+            raise ValueError(
+                f"MPMProblem: material {key} must be a Material (e.g. HenckyVonMises), got {m!r}"
+            )
+    return {int(k): m for k, m in materials.items()}
+
+
+def _particle_errors(p: ParticleSet) -> list[str]:
+    """What is wrong with the values of this rank's particles (empty if nothing).
+
+    Every float field must be finite, the volumes and ``det F`` positive, the masses
+    non-negative and the children in 0..7.
+    """
+    errors = []
+    for name, a in p.arrays().items():
+        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+            bad = int(np.count_nonzero(~np.isfinite(a).reshape(len(p), -1).all(axis=1)))
+            errors.append(f"{name} has non-finite values (NaN or inf) at {bad} particles")
+    if errors:
+        return errors
+    for name in ("volume0", "volume"):
+        if np.any(getattr(p, name) <= 0.0):
+            errors.append(f"{name} must be > 0 (found {np.min(getattr(p, name)):g})")
+    if np.any(p.mass < 0.0):
+        errors.append(f"mass must be ≥ 0 (found {np.min(p.mass):g})")
+    if len(p) and np.any(p.J <= 0.0):
+        errors.append("det F must be > 0 (an inverted deformation gradient)")
+    if np.any((p.child < 0) | (p.child > 7)):
+        errors.append("child must be in 0..7")
+    return errors
+
+
 class MPMProblem:
     """Implicit quasi-static finite-strain MPM on a mesh of P2 parents.
 
@@ -113,7 +221,8 @@ class MPMProblem:
         formulation: ``"F"`` (standard) or ``"Fbar"`` (F̄-patch).
         mesh_motion: ``"reset"``, ``"follow"`` or a :class:`~fenicsx_mpm.motion.RigidRotation`.
         gravity: Body force per unit mass, ``shape=(3,)``, or ``None``.
-        petsc_options: PETSc options of the linear solver (default: MUMPS LU).
+        petsc_options: PETSc options of the linear solver (default: MUMPS LU up to
+            :data:`~fenicsx_mpm.linear_solver.DIRECT_MAX_DOFS` DOFs, GMRES + GAMG above).
         petsc_options_prefix: Options prefix, as for DOLFINx problems.
         rtol: Tolerance on the normalised out-of-balance force.
         atol: Absolute tolerance on the out-of-balance force (for load-free steps).
@@ -128,6 +237,17 @@ class MPMProblem:
         on_lost: ``"raise"`` or ``"drop"`` (with a warning) for particles leaving the mesh.
         form_compiler_options: Passed to FFCx.
         jit_options: Passed to the JIT compiler.
+
+    Raises:
+        ValueError: Before any work, for a mesh that is not tetrahedral and affine or has
+            degenerate or inverted cells (:func:`~fenicsx_mpm.meshes.check_cells`); an
+            unknown formulation, motion, predictor or ``on_lost``; a material that is not
+            a :class:`~fenicsx_mpm.materials.Material`; NaN or inf in ``gravity``,
+            ``rtol`` or ``atol``, ``rtol ≤ 0``; negative or non-integer counts; PETSc
+            options that name no available solver or preconditioner; particles
+            outside the owned cells, of unknown material, with NaN/inf, non-positive
+            volumes, ``det F ≤ 0`` or repeated gids; bad boundary conditions (see
+            :meth:`set_bcs`).
     """
 
     def __init__(
@@ -153,24 +273,38 @@ class MPMProblem:
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
     ):
+        # Every argument is checked before anything is built (forms are compiled below).
         check_parent_mesh(msh, "MPMProblem")
+        check_cells(msh, "MPMProblem")
         if formulation not in ("F", "Fbar"):
             raise ValueError(f"formulation must be 'F' or 'Fbar', got {formulation!r}")
         if on_lost not in ("raise", "drop"):
             raise ValueError(f"on_lost must be 'raise' or 'drop', got {on_lost!r}")
         self.msh = msh
         self.comm = msh.comm
-        self.materials = material if isinstance(material, dict) else {0: material}
+        self.materials = _checked_materials(material)
         small = {bool(getattr(m, "small_strain", False)) for m in self.materials.values()}
         if len(small) != 1:
             raise ValueError("materials mix small-strain and finite-strain kinematics")
         self.small_strain = small.pop()
         self.formulation = formulation
         self.motion = as_mesh_motion(mesh_motion)
-        self.gravity = None if gravity is None else np.asarray(gravity, dtype=np.float64)
+        self.gravity = None if gravity is None else check_vector(gravity, "MPMProblem: gravity")
+        for name, value, lowest in (
+            ("max_iterations", max_iterations, 0),
+            ("max_cuts", max_cuts, 0),
+            ("max_backtracks", max_backtracks, 0),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"MPMProblem: {name} must be an integer, got {value!r}")
+            if value < lowest:
+                raise ValueError(f"MPMProblem: {name} must be ≥ {lowest}, got {value}")
+        if not (_is_number(rtol) and np.isfinite(rtol) and rtol > 0.0):
+            raise ValueError(f"MPMProblem: rtol must be finite and > 0, got rtol={rtol!r}")
+        if not (_is_number(atol) and np.isfinite(atol) and atol >= 0.0):
+            raise ValueError(f"MPMProblem: atol must be finite and ≥ 0, got atol={atol!r}")
+        _check_petsc_options(petsc_options)
         self.max_cuts = int(max_cuts)
-        if min(int(max_iterations), self.max_cuts, int(max_backtracks)) < 0:
-            raise ValueError("max_iterations, max_cuts and max_backtracks must be ≥ 0")
         self.newton_options = NewtonOptions(
             float(rtol), float(atol), int(max_iterations), int(max_backtracks)
         )
@@ -187,6 +321,8 @@ class MPMProblem:
         # converged (sub)step, on the local DOFs.
         self.last_increment: np.ndarray | None = None
         self.last_out_of_balance: np.ndarray | None = None
+
+        particles = self._validated(particles)  # before the forms are compiled
 
         self.forms: StepForms = create_step_forms(
             msh,
@@ -205,15 +341,21 @@ class MPMProblem:
         self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
         self.set_bcs(bcs)
 
-        self.linear_solver = FreeDofSolver(self.comm, petsc_options, petsc_options_prefix)
+        self.linear_solver = FreeDofSolver(
+            self.comm, petsc_options, petsc_options_prefix, 3 * imap.size_global
+        )
 
         if search is None and self.motion != "follow":
             search = create_search(msh)
         self.search = search
-        self.particles = self._validated(particles)
+        self.particles = particles
 
     # ------------------------------------------------------------------ set-up helpers
     def _validated(self, particles: ParticleSet) -> ParticleSet:
+        if not isinstance(particles, ParticleSet):
+            raise ValueError(
+                f"MPMProblem: particles must be a ParticleSet, got {type(particles).__name__}"
+            )
         ncells = self.msh.topology.index_map(3).size_local
         bad = (particles.cell < 0) | (particles.cell >= ncells)
         nbad = self.comm.allreduce(int(bad.sum()), op=MPI.SUM)
@@ -225,6 +367,15 @@ class MPMProblem:
         missing = [int(i) for i in ids if int(i) not in self.materials]
         if missing:
             raise ValueError(f"particles have material ids {missing} with no material given")
+        # Values: checked on every rank and refused on all (one rank's NaN must not leave
+        # the others waiting in the first collective of a load step).
+        errors = _particle_errors(particles)
+        gids = np.concatenate(self.comm.allgather(particles.gid))
+        if np.unique(gids).size != gids.size:
+            errors.append(f"{gids.size - np.unique(gids).size} particle gids are repeated")
+        errors = [e for rank in self.comm.allgather(errors) for e in rank]
+        if errors:
+            raise ValueError(f"MPMProblem: particles: {errors[0]}")
         return particles
 
     def _synchronise_bc(self, bc: DisplacementBC) -> DisplacementBC:
@@ -240,7 +391,41 @@ class MPMProblem:
 
     # ------------------------------------------------------------------ public API
     def set_bcs(self, bcs: Sequence[DisplacementBC]) -> None:
-        """Replace the boundary conditions (e.g. between the stages of an analysis)."""
+        """Replace the boundary conditions (e.g. between the stages of an analysis).
+
+        Collective.
+
+        Raises:
+            ValueError: If an entry is not a :class:`DisplacementBC`, one constrains no
+                node on any rank (its facets select nothing), its nodes are not local nodes,
+                or its increment is not finite.
+        """
+        bcs = list(bcs)
+        for bc in bcs:
+            if not isinstance(bc, DisplacementBC):
+                raise ValueError(
+                    f"set_bcs: boundary conditions must be DisplacementBC (from fixed, "
+                    f"prescribed, ...), got {type(bc).__name__}"
+                )
+        num_nodes = self._X_nodes.shape[0]
+        for bc in bcs:
+            nodes = np.asarray(bc.nodes)
+            outside = nodes.size and (nodes.min() < 0 or nodes.max() >= num_nodes)
+            if self.comm.allreduce(bool(outside), op=MPI.LOR):
+                raise ValueError(
+                    f"set_bcs: boundary condition {bc.name!r} has nodes that are not local "
+                    f"nodes of this problem's space (another mesh or space?)"
+                )
+            if self.comm.allreduce(int(nodes.size), op=MPI.SUM) == 0:
+                raise ValueError(
+                    f"set_bcs: boundary condition {bc.name!r} constrains no node: its facets "
+                    "select nothing (an empty tag, or a locator that matches no facet)"
+                )
+            finite = np.all(np.isfinite(bc.values(self.grid_nodes, 1.0)))
+            if not self.comm.allreduce(bool(finite), op=MPI.LAND):
+                raise ValueError(
+                    f"set_bcs: boundary condition {bc.name!r} prescribes non-finite increments"
+                )
         self.bcs = [self._synchronise_bc(bc) for bc in bcs]
         owned = self._num_owned_nodes * 3
         self._constrained = np.zeros(owned, dtype=bool)
@@ -250,6 +435,50 @@ class MPMProblem:
         self._bc_dofs = (
             np.concatenate([bc.dofs for bc in self.bcs]) if self.bcs else np.zeros(0, np.int64)
         )
+
+    def checkpoint(self, path: str | Path, *, user_data: Any = None) -> Path:
+        """Write the full state to the checkpoint folder ``path``, atomically (collective).
+
+        Between load steps. The state is every particle field (with global ids), the step
+        counter, the grid displacement and rotation angle, the last converged increment,
+        out-of-balance force and grid turn (the Newton predictor's start), the dropped
+        particles, and, for checks on restart, the settings, materials, boundary
+        conditions and an identity of the mesh (:mod:`fenicsx_mpm.checkpoint`).
+
+        Args:
+            path: The checkpoint folder; a previous checkpoint in it is replaced only once
+                the new one is complete.
+            user_data: JSON-serialisable data kept with the checkpoint (rank 0's), e.g. the
+                history of the steps so far; :meth:`restore` returns it.
+
+        Returns:
+            The path of the checkpoint's manifest.
+
+        Raises:
+            ValueError: If ``path`` cannot be written or ``user_data`` is not JSON.
+            CheckpointError: If a rank could not write its file.
+        """
+        return write_checkpoint(self, path, user_data=user_data)
+
+    def restore(self, path: str | Path) -> Any:
+        """Continue from the checkpoint in folder ``path`` (collective).
+
+        Call it on a freshly built problem set up as the checkpointed one was when the
+        checkpoint was written: the same mesh, materials, settings, grid motion and
+        boundary conditions for the next step. The restored state is exact; the steps
+        that follow are those of the uninterrupted run bit for bit when the linear solves
+        are reproducible (serially; MUMPS on several ranks need not be, from run to run),
+        and on another number of ranks to the round-off of the parallel solves.
+
+        Returns:
+            The ``user_data`` stored by :meth:`checkpoint`.
+
+        Raises:
+            CheckpointError: If the checkpoint is missing, truncated or corrupted (naming
+                the file), of another mesh, or of a problem set up differently; the
+                problem is then left unchanged.
+        """
+        return restore_checkpoint(self, path)
 
     @property
     def grid_nodes(self) -> np.ndarray:

@@ -4,27 +4,16 @@ checked against the analytical or plain-FE reference.
 The tests launch their own processes, so they run only when pytest itself runs on one rank.
 """
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-DEMOS = Path(__file__).resolve().parent.parent / "demos"
-MPIEXEC = Path(sys.executable).parent / "mpiexec"
+from demo_runs import ROOT, error_line, run_demo, write_tiny_vane_mesh
 
 
 def _run(demo: str, out: Path, *args: str, ranks: int = 1) -> dict:
-    cmd = [sys.executable, str(DEMOS / demo), "--out", str(out), *args]
-    if ranks > 1:
-        cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
-    env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return json.loads((out / "summary.json").read_text())
+    """Run a demo that must succeed (without a VTK X-server warning); its summary."""
+    return run_demo(demo, out, *args, ranks=ranks)[1]
 
 
 @pytest.mark.serial
@@ -58,6 +47,8 @@ def test_uniaxial_stretch_child_centroid_is_exact(tmp_path):
         assert s["rule_comparison"]["paper11-split"][form]["max_rel_error_mean"] < 1e-8
     assert s["children_occupancy"] == [1] * 8
     assert (tmp_path / "tau22.png").stat().st_size > 0
+    # pyvista's picture, rendered off-screen on this headless run without an X warning.
+    assert (tmp_path / "mesh_particles.png").stat().st_size > 0
     assert (tmp_path / "particles_F.xdmf").exists() and (tmp_path / "mesh_Fbar.xdmf").exists()
 
 
@@ -140,3 +131,80 @@ def test_column_self_weight_converges_without_cell_crossing(tmp_path):
         assert r["top_displacement"][-1] == pytest.approx(small["top_displacement_exact"], rel=2e-2)
         # At the large load particles cross cells; the demo reports it.
         assert s[form]["crossed"][-1] > 0.5
+
+
+# ---------------------------------------------------------------------------------------
+# Failures: exit status 1, one line on stderr naming the problem, summary.json recording it.
+
+STRETCH = "demo_uniaxial_stretch.py"
+VANE = "demo_vane_shear.py"
+QUICK_STRETCH = ("--compare", "", "--no-progress", "--steps", "2")
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [("--rtol", "0"), ("--du", "nan"), ("--steps", "0"), ("--E", "-1"), ("--rule", "nope")],
+)
+def test_stretch_refuses_bad_arguments(tmp_path, flag, value):
+    proc, s = run_demo(STRETCH, tmp_path, *QUICK_STRETCH, flag, value, status=1)
+    line = error_line(proc, STRETCH)
+    assert flag in line and value in line, line
+    assert flag in s["error"]
+    assert s["formulations"] == {}  # refused before any work
+    assert not list(tmp_path.glob("*.xdmf"))
+
+
+@pytest.mark.serial
+def test_stretch_failure_is_reported(tmp_path):
+    # rtol below round-off: valid input, but no load step can converge.
+    proc, s = run_demo(
+        STRETCH, tmp_path, *QUICK_STRETCH, "--formulation", "F", "--rtol", "1e-17", status=1
+    )
+    line = error_line(proc, STRETCH)
+    assert "load step 1 did not converge" in line
+    r = s["formulations"]["F"]
+    assert (r["converged_steps"], r["failed_at_step"], r["steps"]) == (0, 1, [])
+    assert r["max_rel_error_mean"] is None
+    assert "load step 1 did not converge" in r["failure"] and s["error"] == r["failure"]
+    assert (tmp_path / "tau22.png").exists()  # the report is complete
+
+
+@pytest.mark.serial
+def test_demo_refuses_an_output_folder_it_cannot_write(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    proc, s = run_demo(STRETCH, blocker / "out", *QUICK_STRETCH, status=1)
+    line = error_line(proc, STRETCH)
+    assert "--out" in line and "cannot be written" in line and str(blocker / "out") in line
+    assert s is None
+
+
+@pytest.mark.serial
+def test_vane_refuses_a_file_that_is_not_a_mesh(tmp_path):
+    proc, s = run_demo(VANE, tmp_path, "--mesh", str(ROOT / "README.md"), status=1)
+    line = error_line(proc, VANE)
+    assert "--mesh" in line and "README.md" in line
+    assert "not a mesh written by write_mesh_with_tags" in line and "XDMF" in line
+    assert "README.h5" not in line  # not DOLFINx's own error
+    assert s["error"] == line.split("error: ", 1)[1]
+    assert s["torque"] == {}
+
+
+@pytest.mark.serial
+def test_vane_failure_keeps_the_converged_steps(tmp_path):
+    mesh = write_tiny_vane_mesh(tmp_path / "tiny.xdmf")
+    common = ("--mesh", str(mesh), "--formulation", "Fbar", "--no-xdmf")
+    # Two Newton iterations per attempt: the elastic first step converges (2 solves),
+    # the second (plastic, 5 solves uncut) does not even after 5 cuts.
+    proc, s = run_demo(
+        VANE, tmp_path / "fail", *common, "--steps", "4", "--max-iterations", "2", status=1
+    )
+    line = error_line(proc, VANE)
+    assert "load step 2 did not converge" in line
+    assert "load step 2 did not converge" in s["failed"]["Fbar"]
+    assert len(s["torque"]["Fbar"]) == 2 and len(s["newton_iterations"]["Fbar"]) == 1
+    # The converged step is the step of a run that stops there by itself.
+    _, ref = run_demo(VANE, tmp_path / "ref", *common, "--steps", "1")
+    assert ref["error"] is None and ref["failed"]["Fbar"] is None
+    assert s["torque"]["Fbar"][1] == pytest.approx(ref["torque"]["Fbar"][1], rel=1e-12)

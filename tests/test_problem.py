@@ -507,7 +507,12 @@ def test_parallel_run_equals_serial_run_with_migration(formulation):
     if comm.rank == 0:
         ser, _ = _gathered_reset_run(MPI.COMM_SELF, formulation)
         np.testing.assert_allclose(par[0], ser[0], atol=1e-12)
-        np.testing.assert_allclose(par[1], ser[1], atol=1e-9)
+        # F̄'s positions are determined only to ~1e-6 here: the serial run alone moves them
+        # by 1.4e-6 between rtol = 1e-9 and 1e-11, along a displacement mode that leaves the
+        # stresses unchanged (τ agrees to 3e-10 while positions differ by 1e-6), so
+        # round-off differences between partitions show at that level. F's are exact.
+        atol_x = 1e-5 if formulation == "Fbar" else 1e-9
+        np.testing.assert_allclose(par[1], ser[1], atol=atol_x)
         np.testing.assert_allclose(par[2], ser[2], atol=1e-7 * np.abs(ser[2]).max())
 
 
