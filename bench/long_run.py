@@ -7,8 +7,8 @@ turned by ``--dtheta`` per step for ``--steps`` steps. Every step the resident m
 ``--count-every`` steps the PETSc objects alive (creations minus destructions by type,
 from PETSc's own log, ``PETSc.Log.view``) are counted. Reported: the RSS growth per 100
 steps (least-squares slope after the first 10 % of the steps), the PETSc objects alive at
-each count, and the length of ``MPMProblem.search_statistics``, which keeps one
-``SearchResult`` (with its per-particle arrays) per step.
+each count, and the length of ``MPMProblem.search_statistics``, which keeps the
+``SearchResult`` (with its per-particle arrays) of the last ``SEARCH_LOG_LENGTH`` steps.
 
 With ``--clear-search-log`` that list is emptied after every step, which separates its
 growth from anything else.

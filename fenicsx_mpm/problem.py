@@ -16,6 +16,7 @@ One load step of implicit quasi-static MPM:
 """
 
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,9 @@ from fenicsx_mpm.subdivision import check_parent_mesh
 from fenicsx_mpm.timing import Timings
 
 __all__ = ["PREDICTORS", "ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
+
+SEARCH_LOG_LENGTH = 10
+"""How many (sub)steps' search results ``MPMProblem.search_statistics`` keeps."""
 
 PREDICTORS = ("extrapolated", "linear")
 """Start of Newton in a load step: the previous converged increment carried with the grid
@@ -316,7 +320,9 @@ class MPMProblem:
         self.on_lost = on_lost
         self.step_index = 0
         self.lost_gids: list[np.ndarray] = []
-        self.search_statistics: list = []  # one SearchResult per (sub)step with a search
+        # The SearchResults of the last (sub)steps with a search (bounded: each holds 28 bytes
+        # per particle, and a long run must not grow by them).
+        self.search_statistics: deque = deque(maxlen=SEARCH_LOG_LENGTH)
         # Δu and the out-of-balance force (reactions at constrained DOFs) of the last
         # converged (sub)step, on the local DOFs.
         self.last_increment: np.ndarray | None = None
