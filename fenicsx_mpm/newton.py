@@ -188,9 +188,9 @@ def _line_search(
     trial is kept). The first trial is twice the step length accepted last (at most the
     full correction): where the band needs damped steps it needs them for several
     iterations, and trying the full correction each time costs an evaluation per halving;
-    after two accepted trials the full correction is tried again, so the quadratic
-    convergence near the solution is kept. On exit ``system`` holds the evaluation at the
-    new Δu.
+    the trial doubles with every accepted one, so the full correction returns within a few
+    iterations and the quadratic convergence near the solution is kept. On exit ``system``
+    holds the evaluation at the new Δu.
 
     Returns:
         How many times the correction was halved, and the step length taken.
