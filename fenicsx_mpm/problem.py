@@ -17,7 +17,7 @@ One load step of implicit quasi-static MPM:
 
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,6 @@ from fenicsx_mpm.boundary import DisplacementBC, rotation_matrix
 from fenicsx_mpm.checkpoint import restore_checkpoint, write_checkpoint
 from fenicsx_mpm.forms import StepForms, create_step_forms
 from fenicsx_mpm.linear_solver import FreeDofSolver
-from fenicsx_mpm.materials import Material
 from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
 from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion, check_vector
@@ -45,6 +44,12 @@ from fenicsx_mpm.search import create_search
 from fenicsx_mpm.step_assembly import StepFailure, StepSystem
 from fenicsx_mpm.subdivision import check_parent_mesh
 from fenicsx_mpm.timing import Timings
+from fenicsx_mpm.validation import (
+    check_petsc_options,
+    checked_materials,
+    is_number,
+    particle_errors,
+)
 
 __all__ = ["PREDICTORS", "ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
 
@@ -109,109 +114,6 @@ class StepResult:
     def residuals(self) -> list[float]:
         """Residual history of the converged attempts, concatenated."""
         return [r for a in self.attempts if a.converged for r in a.residuals]
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
-# Preconditioners with which a single application (ksp_type "preonly") solves the system.
-_DIRECT_PCS = ("lu", "cholesky", "qr", "redundant", "telescope", "mg", "gamg", "fieldsplit")
-
-
-def _check_petsc_options(options) -> None:
-    """Refuse PETSc options that name no solver, preconditioner or factor package.
-
-    Types are checked by setting them on throwaway objects, so what counts is what this
-    PETSc build has (the PyPI wheel has no hypre); a misspelt type would otherwise surface
-    only inside the first linear solve, as a PETSc error code.
-    """
-    if options is None:
-        return
-    if not isinstance(options, Mapping):
-        raise ValueError(
-            f"MPMProblem: petsc_options must be a dict of option names and values, got "
-            f"{type(options).__name__}"
-        )
-    for key, value in options.items():
-        if not isinstance(key, str) or not key or key.startswith("-"):
-            raise ValueError(
-                f"MPMProblem: petsc_options keys are option names without the leading '-', "
-                f"got {key!r}"
-            )
-        if _is_number(value) and not np.isfinite(value):
-            raise ValueError(f"MPMProblem: petsc_options[{key!r}] is not finite: {value!r}")
-    for key, make, what in (
-        ("ksp_type", PETSc.KSP, "Krylov solver (KSP)"),
-        ("pc_type", PETSc.PC, "preconditioner (PC)"),
-    ):
-        if key not in options:
-            continue
-        obj = make().create(PETSc.COMM_SELF)
-        try:
-            obj.setType(str(options[key]))
-        except PETSc.Error:
-            raise ValueError(
-                f"MPMProblem: petsc_options[{key!r}] = {options[key]!r} names no {what} of this "
-                "PETSc build"
-            ) from None
-        finally:
-            obj.destroy()
-    package = options.get("pc_factor_mat_solver_type")
-    if package is not None and str(package) != "petsc":
-        if not PETSc.Sys.hasExternalPackage(str(package)):
-            raise ValueError(
-                f"MPMProblem: petsc_options['pc_factor_mat_solver_type'] = {package!r} names no "
-                "factorisation package of this PETSc build (e.g. 'mumps', 'petsc')"
-            )
-    if str(options.get("ksp_type")) == "preonly":
-        pc = options.get("pc_type")
-        if pc is None or str(pc) not in _DIRECT_PCS:
-            raise ValueError(
-                f"MPMProblem: petsc_options: ksp_type 'preonly' with pc_type {pc!r} applies "
-                "the preconditioner once and solves nothing: use pc_type 'lu' (or a Krylov "
-                "ksp_type such as 'gmres')"
-            )
-
-
-def _checked_materials(material) -> dict:
-    """The materials by id, each refused unless a :class:`Material`."""
-    materials = material if isinstance(material, dict) else {0: material}
-    if not materials:
-        raise ValueError("MPMProblem: material: no material given")
-    for key, m in materials.items():
-        if isinstance(key, bool) or not isinstance(key, (int, np.integer)):
-            raise ValueError(f"MPMProblem: material ids must be integers, got {key!r}")
-        if not isinstance(m, Material):
-            raise ValueError(
-                f"MPMProblem: material {key} must be a Material (e.g. HenckyVonMises), got {m!r}"
-            )
-    return {int(k): m for k, m in materials.items()}
-
-
-def _particle_errors(p: ParticleSet) -> list[str]:
-    """What is wrong with the values of this rank's particles (empty if nothing).
-
-    Every float field must be finite, the volumes and ``det F`` positive, the masses
-    non-negative and the children in 0..7.
-    """
-    errors = []
-    for name, a in p.arrays().items():
-        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
-            bad = int(np.count_nonzero(~np.isfinite(a).reshape(len(p), -1).all(axis=1)))
-            errors.append(f"{name} has non-finite values (NaN or inf) at {bad} particles")
-    if errors:
-        return errors
-    for name in ("volume0", "volume"):
-        if np.any(getattr(p, name) <= 0.0):
-            errors.append(f"{name} must be > 0 (found {np.min(getattr(p, name)):g})")
-    if np.any(p.mass < 0.0):
-        errors.append(f"mass must be ≥ 0 (found {np.min(p.mass):g})")
-    if len(p) and np.any(p.J <= 0.0):
-        errors.append("det F must be > 0 (an inverted deformation gradient)")
-    if np.any((p.child < 0) | (p.child > 7)):
-        errors.append("child must be in 0..7")
-    return errors
 
 
 class MPMProblem:
@@ -286,7 +188,7 @@ class MPMProblem:
             raise ValueError(f"on_lost must be 'raise' or 'drop', got {on_lost!r}")
         self.msh = msh
         self.comm = msh.comm
-        self.materials = _checked_materials(material)
+        self.materials = checked_materials(material)
         small = {bool(getattr(m, "small_strain", False)) for m in self.materials.values()}
         if len(small) != 1:
             raise ValueError("materials mix small-strain and finite-strain kinematics")
@@ -303,11 +205,11 @@ class MPMProblem:
                 raise ValueError(f"MPMProblem: {name} must be an integer, got {value!r}")
             if value < lowest:
                 raise ValueError(f"MPMProblem: {name} must be ≥ {lowest}, got {value}")
-        if not (_is_number(rtol) and np.isfinite(rtol) and rtol > 0.0):
+        if not (is_number(rtol) and np.isfinite(rtol) and rtol > 0.0):
             raise ValueError(f"MPMProblem: rtol must be finite and > 0, got rtol={rtol!r}")
-        if not (_is_number(atol) and np.isfinite(atol) and atol >= 0.0):
+        if not (is_number(atol) and np.isfinite(atol) and atol >= 0.0):
             raise ValueError(f"MPMProblem: atol must be finite and ≥ 0, got atol={atol!r}")
-        _check_petsc_options(petsc_options)
+        check_petsc_options(petsc_options)
         self.max_cuts = int(max_cuts)
         self.newton_options = NewtonOptions(
             float(rtol), float(atol), int(max_iterations), int(max_backtracks)
@@ -375,7 +277,7 @@ class MPMProblem:
             raise ValueError(f"particles have material ids {missing} with no material given")
         # Values: checked on every rank and refused on all (one rank's NaN must not leave
         # the others waiting in the first collective of a load step).
-        errors = _particle_errors(particles)
+        errors = particle_errors(particles)
         gids = np.concatenate(self.comm.allgather(particles.gid))
         if np.unique(gids).size != gids.size:
             errors.append(f"{gids.size - np.unique(gids).size} particle gids are repeated")
