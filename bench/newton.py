@@ -80,21 +80,17 @@ from fenicsx_mpm import (
     HenckyVonMises,
     MPMProblem,
     RigidRotation,
-    create_particles,
-    fixed,
-    prescribed_rotation,
     rotation_matrix,
+    vane,
 )
 from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS, ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh
 from fenicsx_mpm.subdivision import child_quadrature
 
-R_V = 0.05  # vane radius (m)
-HEIGHT = R_V
-AXIS = np.array([0.0, 0.0, 1.0])
-CENTRE = np.zeros(3)
-E, NU, RHO_Y = 1e8, 0.3, np.sqrt(3.0) * 1e4
+# The vane of the demo (fenicsx_mpm.vane): geometry, clay, boundary conditions.
+AXIS, CENTRE = vane.AXIS, vane.CENTRE
+E, NU, RHO_Y = vane.E, vane.NU, vane.RHO_Y
 
 SOLVERS = {"direct": dict(DEFAULT_PETSC_OPTIONS), "iterative": ITERATIVE_PETSC_OPTIONS}
 
@@ -422,7 +418,7 @@ def run_mpm(mesh, formulation, solver, args, increments, T_lim, fe, fe_u, plain)
     msh, cell_tags, facet_tags = mesh
     material = HenckyVonMises(E=E, nu=NU, rho_y=RHO_Y)
     t0 = time.perf_counter()
-    particles = create_particles(msh, "child-centroid", cell_tags=cell_tags, tags=VANE_TAGS["soil"])
+    particles = vane.soil_particles(msh, cell_tags, "child-centroid")
     num_particles = comm.allreduce(len(particles), op=MPI.SUM)
     rotation = RigidRotation(axis=AXIS, centre=CENTRE, angle_per_step=increments[0])
     prob = MPMProblem(
@@ -439,22 +435,7 @@ def run_mpm(mesh, formulation, solver, args, increments, T_lim, fe, fe_u, plain)
     V = prob.V
 
     def set_bcs(dtheta: float) -> None:
-        rotation.angle_per_step = dtheta  # the mesh turns with the blade
-        prob.set_bcs(
-            [
-                fixed(V, facet_tags.find(VANE_TAGS["outer"]), name="outer"),
-                fixed(V, facet_tags.find(VANE_TAGS["top"]), components=[2], name="top"),
-                fixed(V, facet_tags.find(VANE_TAGS["bottom"]), components=[2], name="bottom"),
-                prescribed_rotation(
-                    V,
-                    facet_tags.find(VANE_TAGS["blade"]),
-                    axis=AXIS,
-                    centre=CENTRE,
-                    angle_per_step=dtheta,
-                    name="blade",
-                ),
-            ]
-        )
+        vane.set_rotation(prob, facet_tags, dtheta)  # the mesh turns with the blade
 
     set_bcs(increments[0])
     clock = LinearSolverClock(prob.linear_solver)
@@ -650,12 +631,11 @@ def summary_table(results: dict) -> None:
 def main() -> None:
     args = parse_args()
     facts = machine_facts()
-    increments = np.full(args.steps, args.dtheta_late)
-    increments[: args.late_after] = args.dtheta
+    increments = vane.increments(args.steps, args.dtheta, args.dtheta_late, args.late_after)
     solvers = ["direct", "iterative"] if args.solver == "both" else [args.solver]
     formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulation]
     material = HenckyVonMises(E=E, nu=NU, rho_y=RHO_Y)
-    T_lim = 2.0 * np.pi * R_V**2 * HEIGHT * material.c_u
+    T_lim = vane.torque_limit(material)
 
     start = time.perf_counter()
     mesh = load_vane_mesh(comm, args.mesh)
@@ -686,8 +666,8 @@ def main() -> None:
         "nu": NU,
         "rho_y": RHO_Y,
         "c_u": material.c_u,
-        "r_v": R_V,
-        "H": HEIGHT,
+        "r_v": vane.R_V,
+        "H": vane.HEIGHT,
         "torque_limit": T_lim,
         "fe": {},
         "runs": [],
