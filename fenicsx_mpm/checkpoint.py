@@ -223,6 +223,7 @@ def _settings(prob) -> dict[str, Any]:
         "formulation": prob.formulation,
         "small_strain": bool(prob.small_strain),
         "predictor": prob.predictor,
+        "integration": prob.integration,
         "on_lost": prob.on_lost,
         "max_cuts": int(prob.max_cuts),
         **newton,  # rtol, atol, max_iterations, max_backtracks, ...

@@ -24,6 +24,10 @@ Named rules:
 * ``"child-centroid"``: one point at each child centroid with the child's
   volume (:func:`fenicsx_mpm.subdivision.child_quadrature`), so particle ``k``
   of a cell lies in child ``k``.
+* ``"children-<rule>"``, e.g. ``"children-degree-2"``: another named rule
+  mapped into each of the 8 children (``8 m`` points, every child holding ``m``).
+  More points per child keep the children occupied once particles stream through
+  the mesh (fewer children emptied or doubled by cell crossing).
 """
 
 import functools
@@ -40,6 +44,8 @@ import dolfinx
 from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import (
+    CHILD_NODES,
+    REFERENCE_NODES,
     check_parent_mesh,
     child_barycentric,
     child_quadrature,
@@ -54,6 +60,7 @@ RULE_NAMES: tuple[str, ...] = (
     "gj-N",
     "paper11",
     "child-centroid",
+    "children-<rule>",
     "<rule>-split",
 )
 
@@ -238,6 +245,8 @@ def particle_rule(rule: Rule) -> tuple[np.ndarray, np.ndarray]:
             return tuple(a.copy() for a in paper11_rule())  # type: ignore[return-value]
         if rule == "child-centroid":
             return tuple(a.copy() for a in child_quadrature())  # type: ignore[return-value]
+        if rule.startswith("children-"):
+            return _in_children(*particle_rule(rule.removeprefix("children-")), rule)
         m = re.fullmatch(r"(degree|xg|gj)-(\d+)", rule)
         if m is None:
             raise ValueError(f"unknown particle rule {rule!r}; known rules: {RULE_NAMES}")
@@ -247,6 +256,15 @@ def particle_rule(rule: Rule) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(
         f"a particle rule is a name {RULE_NAMES} or a (points, weights) tuple, got {type(rule)}"
     )
+
+
+def _in_children(points: np.ndarray, weights: np.ndarray, name: str):
+    """A rule of the reference tetrahedron mapped affinely into each of its 8 children."""
+    corners = REFERENCE_NODES[CHILD_NODES]  # (8, 4, 3): the children's vertices
+    J = np.swapaxes(corners[:, 1:] - corners[:, :1], 1, 2)  # (8, 3, 3)
+    mapped = corners[:, 0, None, :] + np.einsum("cij,mj->cmi", J, points)
+    scale = np.abs(np.linalg.det(J))  # the children's share of the reference volume (1/8)
+    return _validate_rule(mapped.reshape(-1, 3), (scale[:, None] * weights).ravel(), name)
 
 
 def _per_cell(

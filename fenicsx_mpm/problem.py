@@ -51,10 +51,20 @@ from fenicsx_mpm.validation import (
     particle_errors,
 )
 
-__all__ = ["PREDICTORS", "ConvergenceError", "MPMProblem", "NewtonHistory", "StepResult"]
+__all__ = [
+    "INTEGRATIONS",
+    "PREDICTORS",
+    "ConvergenceError",
+    "MPMProblem",
+    "NewtonHistory",
+    "StepResult",
+]
 
 SEARCH_LOG_LENGTH = 10
 """How many (sub)steps' search results ``MPMProblem.search_statistics`` keeps."""
+
+INTEGRATIONS = ("particles", "filled")
+"""The ways of integrating the children (``MPMProblem(integration=...)``)."""
 
 PREDICTORS = ("extrapolated", "linear")
 """Start of Newton in a load step: the previous converged increment carried with the grid
@@ -86,6 +96,8 @@ class StepResult:
         torques: Torque about its axis on each rotation boundary condition, by name.
         cuts: How many times the step was halved.
         wall_time: Seconds the step took.
+        particles_crossed: Particles (all ranks) whose cell changed, summed over the
+            converged parts of the step; 0 for a grid that follows the body.
     """
 
     step: int
@@ -94,6 +106,7 @@ class StepResult:
     torques: dict[str, float]
     cuts: int
     wall_time: float = 0.0
+    particles_crossed: int = 0
 
     @property
     def iterations(self) -> int:
@@ -139,6 +152,14 @@ class MPMProblem:
         predictor: Start of Newton (see :mod:`fenicsx_mpm.newton`): ``"extrapolated"``
             (the previous step's converged increment carried with the grid, falling back to
             the linear predictor) or ``"linear"``.
+        integration: How the children are integrated (see :mod:`fenicsx_mpm.step_assembly`):
+            ``"particles"`` (standard MPM: each particle carries its own volume) or
+            ``"filled"`` (every child of a parent holding particles is integrated over its
+            whole volume: its particles' weights are scaled to it, and a child left
+            without particles gets a point at its centroid carrying the parent's mean
+            history). ``"filled"`` removes the cell-crossing error where the material
+            fills the mesh (a confined soil, as in the vane test); at a free surface it
+            would count a parent's empty part as material.
         search: Particle locator with ``locate(x, cells)`` (default: the walking search).
         on_lost: ``"raise"`` or ``"drop"`` (with a warning) for particles leaving the mesh.
         form_compiler_options: Passed to FFCx.
@@ -174,6 +195,7 @@ class MPMProblem:
         max_cuts: int = 5,
         max_backtracks: int = 6,
         predictor: str = "extrapolated",
+        integration: str = "particles",
         search=None,
         on_lost: str = "raise",
         form_compiler_options: dict | None = None,
@@ -217,6 +239,9 @@ class MPMProblem:
         if predictor not in PREDICTORS:
             raise ValueError(f"predictor must be one of {PREDICTORS}, got {predictor!r}")
         self.predictor = predictor
+        if integration not in INTEGRATIONS:
+            raise ValueError(f"integration must be one of {INTEGRATIONS}, got {integration!r}")
+        self.integration = integration
         self.timings = Timings()
         self._last_grid_rotation: np.ndarray | None = None  # the grid's turn in the last step
         self.on_lost = on_lost
@@ -408,7 +433,7 @@ class MPMProblem:
         start = time.perf_counter()
         self.step_index += 1
         attempts: list[NewtonHistory] = []
-        out: dict = {"reactions": {}, "torques": {}, "cuts": 0}
+        out: dict = {"reactions": {}, "torques": {}, "cuts": 0, "crossed": 0}
         saved = self._save()
         try:
             self._advance(1.0, 0, attempts, out)
@@ -426,7 +451,13 @@ class MPMProblem:
         wall = time.perf_counter() - start
         self.timings["step"] += wall
         return StepResult(
-            self.step_index, attempts, out["reactions"], out["torques"], out["cuts"], wall
+            self.step_index,
+            attempts,
+            out["reactions"],
+            out["torques"],
+            out["cuts"],
+            wall,
+            out["crossed"],
         )
 
     def solve(
@@ -511,6 +542,7 @@ class MPMProblem:
                 grid_nodes=x_nodes,
                 gravity=self.gravity,
                 timings=self.timings,
+                filled=self.integration == "filled",
             )
 
     def _attempt(self, fraction: float, attempts: list, out: dict, *, extrapolate: bool):
@@ -585,6 +617,7 @@ class MPMProblem:
                 angle = self.motion.angle + fraction * self.motion.angle_per_step
                 frame = self.motion.frame(angle)
             displacement = np.einsum("pa,pai->pi", system.N, du[self.V.dofmap.list[p.cell]])
+            cells_before = p.cell.copy()
             self.particles, dropped, found = update_particles(
                 p,
                 system.particle_state(),
@@ -597,6 +630,9 @@ class MPMProblem:
             )
         if found is not None:
             self.search_statistics.append(found)
+            # A particle that left this rank's cells (-1) crossed too; counted before migration.
+            crossed = int(np.count_nonzero(np.asarray(found.cells) != cells_before))
+            out["crossed"] += self.comm.allreduce(crossed, op=MPI.SUM)
         if dropped is not None:
             self.lost_gids.append(dropped)
 

@@ -95,6 +95,8 @@ class StepSystem:
         grid_nodes: Grid nodes at the start of the step, ``shape=(num_nodes, 3)``.
         gravity: Body force per unit mass, or ``None``.
         timings: Where the time of each part is added.
+        filled: Integrate every child of a parent holding particles over its whole volume
+            (see :func:`_integration_points`); otherwise each particle over its own.
 
     Attributes:
         cells: Active parents (holding particles), sorted.
@@ -120,6 +122,7 @@ class StepSystem:
         grid_nodes: np.ndarray,
         gravity: np.ndarray | None,
         timings: Timings,
+        filled: bool = False,
     ):
         self.forms, self.particles, self.materials = forms, particles, materials
         self.msh, self.V = forms.V.mesh, forms.V
@@ -130,29 +133,43 @@ class StepSystem:
         self.num_owned = imap.size_local * 3
         p = particles
         self.cells = np.unique(p.cell).astype(np.int32)
+        nslots = self.cells.size * 8
         slot = np.searchsorted(self.cells, p.cell) * 8 + p.child
-        self.sums = ChildSums(slot, self.cells.size * 8)
+        self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
+        self._Pg = None  # Fg⁻¹ of the grid at the start of the step, per child
+        grid_J = 1.0
+        if not forms.small_strain:
+            Fg = forms.Fg_expr.eval(self.msh, self.cells).reshape(-1, 3, 3)
+            grid_J = _det3(Fg)
+            self._Pg = _inv3(Fg, grid_J)
+        # The particle volume each child holds (the weight of the F̄ patch average).
+        held = np.bincount(slot, weights=p.volume, minlength=nslots)
+        points = _integration_points(p, slot, held, self.vol_child[:, 0] * grid_J, filled)
+        self.num_particles = len(p)
+        self.num_virtual = points["slot"].size - len(p)
+        self.sums = ChildSums(points["slot"], nslots)
         order = self.sums.order
-        self.slot = slot[order]
+        self.slot = points["slot"][order]
         # Start-of-step state in child order (fixed within the step).
-        self._be_n, self._eps_p_n = p.be[order], p.eps_p[order]
-        self._volume0 = np.ascontiguousarray(p.volume0[order])
-        self._material = p.material[order]
+        self._be_n, self._eps_p_n = points["be"][order], points["eps_p"][order]
+        self._volume0 = np.ascontiguousarray(points["volume0"][order])
+        self._material = points["material"][order]
+        if filled:
+            self.weight = self.vol_child[:, 0] * grid_J
+        else:
+            self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0].copy()
         self.compiled = {name: forms.create(name, self.cells) for name in forms.compiled}
-        self.free, self.active = self._free_dofs(constrained_owned)
+        self.free, self.active = self._free_dofs(constrained_owned, filled)
         self.is_free = PETSc.IS().createGeneral(
             (imap.local_range[0] * 3 + self.free).astype(PETSc.IntType), comm=self.comm
         )
         self._ghosted = dolfinx.la.vector(imap, 3)
         self.N = _ISO.tabulate(0, p.xi)[0, :, :, 0]
         self.fext = self._external_force(gravity)
-        self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
-        # V₀ / |child|₀ per particle: the sums are then the densities the forms take.
+        # V₀ / |child|₀ per point: the sums are then the densities the forms take.
         self._density_weight = self._volume0 / self.vol_child[self.slot, 0]
         self._outputs = None  # the return map's outputs, reused across iterations
         self._moduli_out = None
-        # The particle volume each child holds.
-        self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0].copy()
         self._held = self.weight > 0
         _set_quadrature(forms.w, self.cells, self.weight[:, None] / self.vol_child)
         self.K = dolfinx.fem.petsc.create_matrix(self.compiled["tangent"])
@@ -167,10 +184,6 @@ class StepSystem:
             self._fbar_blocks = [C, B, D, None]
         self._x, self._y = self.K.createVecs()
         self._dF = None  # ΔF at the children for the current Δu, if already computed
-        self._Pg = None  # Fg⁻¹ of the grid at the start of the step, per child
-        if not forms.small_strain:
-            Fg = forms.Fg_expr.eval(self.msh, self.cells).reshape(-1, 3, 3)
-            self._Pg = _inv3(Fg, _det3(Fg))
         self.update: dict = {}
         self.b = self.r = None
 
@@ -325,7 +338,7 @@ class StepSystem:
                 continue
             arr = np.empty_like(value)
             arr[order] = value
-            out[key] = arr
+            out[key] = arr[: self.num_particles]  # the centroid points of empty children go
         return out
 
     def destroy(self) -> None:
@@ -402,17 +415,22 @@ class StepSystem:
                 out[k][sel] = getattr(upd, k)
         return out
 
-    def _free_dofs(self, constrained_owned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _free_dofs(
+        self, constrained_owned: np.ndarray, filled: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Owned free DOFs and the mask of owned active DOFs.
 
-        Active: nodes of children holding particles (on any rank); free: active and
-        unconstrained.
+        Active: nodes of children holding particles (on any rank), or of every child of a
+        parent holding particles if ``filled``; free: active and unconstrained.
         """
         p = self.particles
         imap = self.V.dofmap.index_map
         marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
         marker.array[:] = 0
-        nodes = self.V.dofmap.list[p.cell[:, None], CHILD_NODES[p.child]]  # (n, 4)
+        if filled:
+            nodes = self.V.dofmap.list[self.cells]
+        else:
+            nodes = self.V.dofmap.list[p.cell[:, None], CHILD_NODES[p.child]]  # (n, 4)
         marker.array[nodes.ravel()] = 1
         marker.scatter_reverse(dolfinx.la.InsertMode.add)
         active = np.repeat(marker.array[: imap.size_local] > 0, 3)
@@ -430,6 +448,70 @@ class StepSystem:
         vec.scatter_reverse(dolfinx.la.InsertMode.add)
         vec.scatter_forward()
         return vec.array.copy()
+
+
+def _integration_points(
+    p: ParticleSet, slot: np.ndarray, held: np.ndarray, volume: np.ndarray, filled: bool
+) -> dict:
+    """The points the children are integrated at: the particles, and with ``filled`` more.
+
+    Standard MPM integrates each child with the volumes of the particles it holds. Once
+    particles stream through the mesh, a child holds more or less than its own volume
+    (some are emptied, others doubled), so even a uniform stress is no longer a discrete
+    equilibrium: the cell-crossing error. Where the material fills the mesh, ``filled``
+    integrates every child of a parent holding particles over its whole volume: the
+    weights of a held child's particles are scaled so that they add up to the child, and
+    an emptied child gets one point at its centroid whose history (bᵉ, ε_p) is the
+    volume-weighted mean of its parent's particles (as Gauss points of filled elements
+    take their state from the material points). The scaling is fixed within the step, so
+    the tangent stays consistent.
+
+    Args:
+        p: The particles at the start of the step.
+        slot: Active child of each particle.
+        held: Particle volume each active child holds, ``shape=(num_slots,)``.
+        volume: Each active child's volume at the start of the step.
+        filled: Whether to fill the children.
+
+    Returns:
+        ``slot``, ``be``, ``eps_p``, ``volume0`` and ``material`` of the points, the
+        particles first.
+    """
+    points = {
+        "slot": slot,
+        "be": p.be,
+        "eps_p": p.eps_p,
+        "volume0": p.volume0,
+        "material": p.material,
+    }
+    if not filled or len(p) == 0:
+        return points
+    nparents = held.size // 8
+    scale = np.divide(volume, held, out=np.zeros_like(held), where=held > 0)
+    parent = slot // 8
+    empty = np.flatnonzero((held == 0) & np.repeat(np.bincount(parent, minlength=nparents) > 0, 8))
+    of = empty // 8  # the parent of each emptied child
+    v = np.bincount(parent, weights=p.volume, minlength=nparents)
+    v0 = np.bincount(parent, weights=p.volume0, minlength=nparents)
+    be = np.stack(
+        [
+            np.bincount(parent, weights=p.volume * p.be[:, i, j], minlength=nparents)
+            for i in range(3)
+            for j in range(3)
+        ],
+        axis=1,
+    ).reshape(-1, 3, 3)
+    eps_p = np.bincount(parent, weights=p.volume * p.eps_p, minlength=nparents)
+    first = np.empty(nparents, dtype=np.int64)
+    first[parent[::-1]] = np.arange(len(p))[::-1]  # a particle of each parent (its material)
+    return {
+        "slot": np.concatenate([slot, empty]),
+        "be": np.concatenate([p.be, be[of] / v[of, None, None]]),
+        "eps_p": np.concatenate([p.eps_p, eps_p[of] / v[of]]),
+        # V₀ such that V₀ J = the child's volume, J the parent's mean J = Σ V / Σ V₀.
+        "volume0": np.concatenate([p.volume0 * scale[slot], volume[empty] * v0[of] / v[of]]),
+        "material": np.concatenate([p.material, p.material[first[of]]]),
+    }
 
 
 def _set_quadrature(f: dolfinx.fem.Function, cells: np.ndarray, values: np.ndarray) -> None:

@@ -1,0 +1,318 @@
+# %% [markdown]
+# # The vane turned through a large angle: particles streaming through the rotating mesh
+#
+# The set-up of `demo_vane_shear.py` (`fenicsx_mpm.vane`: a cruciform vane $r_v = H = 0.05$
+# m in a fixed cylinder of clay $R = 3 r_v$, smooth ends, Hencky–von Mises with $c_u =
+# \rho_y / \sqrt 2$), turned far beyond the paper's $2 \cdot 10^{-3}$ rad. The mesh turns
+# with the blade; the soil outside the failure cylinder $r = r_v$ stays put, so from about
+# $10^{-2}$ rad on it streams backwards through the mesh and the particles change cell at
+# every step. A perfectly plastic soil keeps the torque at
+#
+# $$T_\text{lim} = 2 \pi r_v^2 H c_u$$
+#
+# however far the vane turns; what the run measures is how far the computed torque drifts
+# from it as the particles cross cells (the cell-crossing error of standard MPM). The steps
+# are small up to the plateau, then grow by `--growth` per step up to `--dtheta-max`.
+#
+# Standard MPM integration (`--integration particles`) integrates each child with the
+# volumes of the particles it holds: once they stream, some children hold two particles and
+# some none, so the stresses of the band are no longer integrated over the band and the
+# torque falls away. `--integration filled` (the default) integrates every child over its
+# whole volume: its particles' weights are scaled to it, and an emptied child gets a point
+# carrying its parent's mean state (as Gauss points of filled elements take theirs from the
+# material points). The soil fills the mesh here, so nothing is counted that is not soil.
+#
+# ```
+# python demos/demo_vane_large_rotation.py                  # small layered mesh to 0.5 rad
+# mpiexec -n 2 python demos/demo_vane_large_rotation.py     # the same on two ranks
+# python demos/demo_vane_large_rotation.py --paper          # paper-scale layered mesh
+# ```
+#
+# Outputs in `--out`: `summary.json`; `torque.png` (T / T_lim against rotation, the ±5 %
+# band, particles crossed per step); `section_<F|Fbar>.png` (particles of the mid-height
+# slab coloured by eps_p at the `--snapshots` rotations); `mesh_*.xdmf`, `particles_*.xdmf`
+# and the same as `mesh_*.vtkhdf`, `particles_*.vtkhdf` (ParaView's own VTKHDF reader),
+# every `--write-every` steps. summary.json keys, `{F|Fbar: ...}` where marked †:
+# `rotation` (rad after each step, from 0), `torque`† (N m, from 0),
+# `torque_limit_analytical`, `c_u`, `torque_ratio`† (T / T_lim per step), `plateau`†
+# (`from_rotation`, `min`, `max` of T / T_lim from `--plateau-from` to the end, `within_5pct`),
+# `particles_crossed`† (particles that changed cell, per step), `particles_crossed_total`†
+# (cumulative), `lost_particles`† (lost so far, per step; must stay 0), `empty_children`†
+# (soil children without a particle, per step), `volume_change`† and `mass_change`†
+# (relative change of
+# the total particle volume and mass, per step), `newton_solves`† and `step_time`† (per
+# step), `cuts`†, `run_time`†, `pictures`†, `particles`†, `failed`†, `error`, and the
+# parameters (`mesh`, `parents`, `rule`, `integration`, `solver`, `ranks`, `target`,
+# `dtheta`, `dtheta_max`, `growth`, `steps`). A failed run exits with status 1 and one line
+# on stderr, and still writes summary.json with the steps that converged.
+
+# %%
+import argparse
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from fenicsx_mpm import vane
+from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun
+from fenicsx_mpm.io import write_json
+from fenicsx_mpm.materials import HenckyVonMises
+from fenicsx_mpm.meshes import load_vane_mesh
+from fenicsx_mpm.motion import RigidRotation
+from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
+
+# %%
+parser = argparse.ArgumentParser(description="Vane turned through a large angle, F and F-bar.")
+add = parser.add_argument
+add("--mesh", default="layered-small", help="layered-small, coarse, paper, layered or XDMF")
+add("--target", type=float, default=0.5, help="final rotation (rad)")
+add("--dtheta", type=float, default=5e-5, help="rotation of the first --rise-steps steps")
+add("--rise-steps", type=int, default=4, help="steps of --dtheta (the elastic rise)")
+add("--plateau-steps", type=int, default=4, help="then steps of 2 --dtheta")
+add("--growth", type=float, default=1.5, help="then each step this many times the last")
+add("--dtheta-max", type=float, default=2e-3, help="largest rotation per step (rad)")
+add("--plateau-from", type=float, default=1e-3, help="rotation the plateau is judged from")
+add("--formulation", choices=["F", "Fbar", "both"], default="both")
+add("--integration", choices=INTEGRATIONS, default="filled", help="how children are integrated")
+add("--rule", default="child-centroid", help="particle rule")
+add("--solver", choices=sorted(vane.SOLVERS), default="direct")
+add("--max-iterations", type=int, default=40, help="Newton iterations per attempt before a cut")
+add("--snapshots", default="0.01,0.1,0.25,0.5", help="rotations of the section pictures")
+add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: snapshots)")
+add("--no-xdmf", action="store_true", help="write no XDMF or VTKHDF files")
+add("--out", type=Path, default=Path("out/vane_large"))
+add("--paper", action="store_true", help="the layered paper-scale mesh (overrides --mesh)")
+args = parser.parse_args()
+if args.paper:
+    args.mesh = "layered"
+comm = MPI.COMM_WORLD
+run = DemoRun(comm, args.out)
+formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulation]
+
+# %% [markdown]
+# ## Input, and the rotation of each step
+
+# %%
+errors = ArgumentErrors()
+for flag in ("--target", "--dtheta", "--dtheta-max", "--plateau-from"):
+    errors.positive(flag, getattr(args, flag[2:].replace("-", "_")))
+errors.need(args.growth >= 1.0, "--growth", "≥ 1", args.growth)
+errors.at_least("--rise-steps", args.rise_steps, 0)
+errors.at_least("--plateau-steps", args.plateau_steps, 0)
+errors.at_least("--max-iterations", args.max_iterations, 1)
+errors.at_least("--write-every", args.write_every, 0)
+errors.rule("--rule", args.rule)
+try:
+    snapshots = sorted(float(s) for s in args.snapshots.split(",") if s.strip())
+except ValueError:
+    errors.append(f"--snapshots must be rotations separated by commas, got {args.snapshots!r}")
+increments = [args.dtheta] * args.rise_steps + [2 * args.dtheta] * args.plateau_steps
+while sum(increments) < args.target * (1 - 1e-12) and not errors:
+    last = increments[-1] if increments else args.dtheta
+    increments.append(min(last * args.growth, args.dtheta_max, args.target - sum(increments)))
+rotation = np.concatenate([[0.0], np.cumsum(increments)])
+keys = ("rule", "integration", "solver", "target", "dtheta", "dtheta_max", "growth")
+parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
+parameters["steps"] = len(increments)
+
+
+def refused(reason: str) -> dict:
+    return {**parameters, "torque": {}, "failed": {f: reason for f in formulations}}
+
+
+run.check_input(errors, refused)
+try:
+    msh, cell_tags, facet_tags = load_vane_mesh(comm, args.mesh)
+except ValueError as err:
+    run.refuse(f"--mesh: {err}", refused)
+material = HenckyVonMises(E=vane.E, nu=vane.NU, rho_y=vane.RHO_Y)
+T_lim = vane.torque_limit(material)
+run.log(f"mesh {args.mesh}: {len(increments)} steps to {rotation[-1]:.3f} rad, T_lim {T_lim:.4f}")
+
+# %% [markdown]
+# ## One analysis
+#
+# Besides the torque, each step records how many particles changed cell, how many soil
+# children were left without a particle, and the total volume and mass of the particles
+# (the container is closed and the plastic flow isochoric: the volume changes only by the
+# small elastic dilatation; no particle may leave).
+
+
+# %%
+def totals(p) -> np.ndarray:
+    """Total volume and mass of the particles, and the soil children holding none."""
+    held = np.zeros(8 * msh.topology.index_map(3).size_local, dtype=bool)
+    held[p.cell * 8 + p.child] = True
+    soil = np.repeat(np.isin(np.arange(held.size // 8), soil_cells), 8)
+    local = [p.volume.sum(), p.mass.sum(), np.count_nonzero(soil & ~held)]
+    return comm.allreduce(np.array(local, dtype=float), op=MPI.SUM)
+
+
+soil_cells = cell_tags.find(vane.VANE_TAGS["soil"])
+
+
+def analysis(formulation: str) -> dict:
+    """Turn the vane to ``--target`` with one formulation; return its records."""
+    t0 = time.perf_counter()
+    particles = vane.soil_particles(msh, cell_tags, args.rule)
+    prob = MPMProblem(
+        msh,
+        particles,
+        material,
+        formulation=formulation,
+        mesh_motion=RigidRotation(axis=vane.AXIS, centre=vane.CENTRE, angle_per_step=0.0),
+        petsc_options=vane.SOLVERS[args.solver],
+        petsc_options_prefix=f"vane_large_{formulation}_",
+        max_iterations=args.max_iterations,
+        integration=args.integration,
+        on_lost="drop",  # counted and reported rather than ending the run
+    )
+    start = totals(prob.particles)
+    keys = ("newton_solves", "step_time", "cuts", "particles_crossed", "lost_particles")
+    rec = {"torque": [0.0], **{k: [] for k in keys}, "failed": None, "snapshots": []}
+    rec.update(empty_children=[int(start[2])], volume_change=[0.0], mass_change=[0.0])
+    writer = None
+    if not args.no_xdmf:
+        files = (args.out / f"{kind}_{formulation}.xdmf" for kind in ("mesh", "particles"))
+        writer = vane.VaneWriter(*files, msh, particles, vtkhdf=True)
+        writer.write(prob)
+    pending = list(snapshots)
+    for step, dtheta in enumerate(increments, start=1):
+        vane.set_rotation(prob, facet_tags, dtheta)
+        try:
+            result = prob.solve_step()
+        except ConvergenceError as err:
+            rec["failed"] = str(err)
+            run.log(f"{formulation}: step {step} failed: {err}")
+            break
+        torque = result.torques["blade"]
+        now = totals(prob.particles)
+        rec["torque"].append(torque)
+        rec["newton_solves"].append(result.iterations)
+        rec["step_time"].append(result.wall_time)
+        rec["cuts"].append(result.cuts)
+        rec["particles_crossed"].append(result.particles_crossed)
+        lost = sum(comm.allreduce(len(g), op=MPI.SUM) for g in prob.lost_gids)
+        rec["lost_particles"].append(lost)
+        rec["empty_children"].append(int(now[2]))
+        rec["volume_change"].append(now[0] / start[0] - 1.0)
+        rec["mass_change"].append(now[1] / start[1] - 1.0)
+        run.log(
+            f"{formulation}: step {step:3d} θ = {rotation[step]:.4f} rad, T = {torque / T_lim:.4f}"
+            f" T_lim, Newton {result.iterations}, cuts {result.cuts}, crossed "
+            f"{result.particles_crossed}, empty children {int(now[2])}, ΔV/V "
+            f"{rec['volume_change'][-1]:.1e}, {result.wall_time:.1f} s"
+        )
+        snap = bool(pending) and rotation[step] >= pending[0] * (1 - 1e-9)
+        while pending and rotation[step] >= pending[0] * (1 - 1e-9):
+            pending.pop(0)
+        if snap:
+            rec["snapshots"].append((rotation[step], slab(prob.particles)))
+        k = args.write_every
+        if writer and ((k > 0 and step % k == 0) or (k == 0 and snap) or step == len(increments)):
+            writer.write(prob)
+    rec["run_time"] = time.perf_counter() - t0
+    rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
+    return rec
+
+
+def slab(p) -> np.ndarray | None:
+    """x, y and eps_p of the particles of the middle half of the height (on rank 0)."""
+    near = np.abs(p.x[:, 2] - vane.HEIGHT / 2) < 0.25 * vane.HEIGHT
+    rows = comm.gather(np.column_stack([p.x[near, :2], p.eps_p[near]]), root=0)
+    return np.concatenate(rows) if run.rank0 else None
+
+
+# %% [markdown]
+# ## Plots and summary
+
+
+# %%
+def plots(records: dict) -> dict:
+    """torque.png and section_<formulation>.png on rank 0; the picture names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.2))
+    for f, r in records.items():
+        n = len(r["torque"])
+        ax.plot(rotation[:n], np.array(r["torque"]) / T_lim, ".-", ms=3, label=f)
+        bx.plot(rotation[1:n], r["particles_crossed"], ".-", ms=3, label=f"{f}: crossed")
+        bx.plot(rotation[:n], r["empty_children"], ":", label=f"{f}: empty children")
+    ax.axhspan(0.95, 1.05, color="grey", alpha=0.2, label="T_lim ± 5 %")
+    ax.set(xlabel="rotation θ (rad)", ylabel="T / T_lim", ylim=(0, 1.3))
+    ax.set_title(f"mesh {args.mesh}, integration {args.integration}")
+    bx.set(xlabel="rotation θ (rad)", ylabel="particles per step", yscale="symlog")
+    for a in (ax, bx):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(args.out / "torque.png", dpi=130)
+    plt.close(fig)
+    names = {}
+    for f, r in records.items():
+        shots = r["snapshots"]
+        if not shots:
+            continue
+        fig, axes = plt.subplots(1, len(shots), figsize=(3.6 * len(shots), 3.6), squeeze=False)
+        vmax = max(np.percentile(s[:, 2], 99) for _, s in shots) or 1.0
+        for a, (theta, s) in zip(axes[0], shots, strict=True):
+            sc = a.scatter(s[:, 0], s[:, 1], c=s[:, 2], s=0.5, cmap="viridis", vmin=0, vmax=vmax)
+            a.add_patch(plt.Circle((0, 0), vane.R_V, fill=False, color="r", lw=0.8))
+            lim = (-2 * vane.R_V, 2 * vane.R_V)
+            a.set(aspect="equal", xlim=lim, ylim=lim, xticks=[], yticks=[])
+            a.set_title(f"{f}: θ = {theta:.3g} rad", fontsize=9)
+        fig.colorbar(sc, ax=axes[0].tolist(), label="eps_p", shrink=0.8)
+        names[f] = f"section_{f}.png"
+        fig.savefig(args.out / names[f], dpi=130)
+        plt.close(fig)
+    return names
+
+
+def report(records: dict) -> None:
+    """Write summary.json (and the plots) on rank 0, after each formulation."""
+    if not run.rank0:
+        return
+    pictures = plots(records)
+    plateau = {}
+    for f, r in records.items():
+        ratio = np.array(r["torque"]) / T_lim
+        late = ratio[rotation[: ratio.size] >= args.plateau_from]
+        lo, hi = (float(late.min()), float(late.max())) if late.size else (None, None)
+        within = late.size > 0 and bool(np.all(np.abs(late - 1.0) <= 0.05))
+        plateau[f] = {"from_rotation": args.plateau_from, "min": lo, "max": hi}
+        plateau[f]["within_5pct"] = within
+    each = ("torque", "particles_crossed", "lost_particles", "empty_children", "volume_change")
+    each += ("mass_change", "newton_solves", "step_time", "cuts", "run_time", "particles")
+    each += ("failed",)
+    summary = {
+        **parameters,
+        "parents": msh.topology.index_map(3).size_global,
+        "rotation": rotation[: max(len(r["torque"]) for r in records.values())].tolist(),
+        "torque_limit_analytical": T_lim,
+        "c_u": material.c_u,
+        **{k: {f: r[k] for f, r in records.items()} for k in each},
+        "torque_ratio": {f: (np.array(r["torque"]) / T_lim).tolist() for f, r in records.items()},
+        "particles_crossed_total": {
+            f: np.cumsum(r["particles_crossed"]).tolist() for f, r in records.items()
+        },
+        "plateau": plateau,
+        "pictures": {"torque": "torque.png", **pictures},
+        "error": next((f"{f}: {r['failed']}" for f, r in records.items() if r["failed"]), None),
+    }
+    write_json(args.out / "summary.json", summary)
+    for f, p in plateau.items():
+        print(f"{f}: T/T_lim from {p['from_rotation']} rad in [{p['min']}, {p['max']}]", flush=True)
+
+
+# %%
+records = {}
+for formulation in formulations:
+    records[formulation] = analysis(formulation)
+    report(records)
+if failed := [f"{f}: {r['failed']}" for f, r in records.items() if r["failed"]]:
+    run.fail(failed[0])

@@ -1,0 +1,157 @@
+"""Particles streaming through a rotating mesh: objectivity, no loss, volume.
+
+A solid cylinder (radius 1, height 0.4, about the z axis) is first stretched
+homogeneously past yield (an isochoric stretch along z), then turned rigidly by
+``THETA`` per step about its axis while the mesh turns by ``MESH_THETA`` per step
+(`RigidRotation`), so the particles move through the mesh at ``THETA − MESH_THETA`` per
+step and cross several cells. Every boundary node is prescribed, so the exact solution
+of each rotation step is the rigid rotation ``ΔF = R``: the stress must turn with the
+body, ``τ_k = R_k τ_1 R_kᵀ``, and nothing else may change (plastic strain, ``J``, each
+particle's volume, so the total volume, which an isochoric flow conserves). Checked for F
+and F̄, serially and on several ranks (particles also migrate between ranks).
+
+With standard MPM integration (``integration="particles"``) this fails once particles
+have crossed: children then hold more or less than their own volume, so the uniform
+stress is no longer a discrete equilibrium (the cell-crossing error) and the interior
+deforms spuriously. ``integration="filled"`` integrates every child over its whole volume
+and keeps the rigid rotation exact; the first test shows the error, the second its
+removal.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+import dolfinx.io
+
+from fenicsx_mpm.boundary import prescribed, prescribed_rotation
+from fenicsx_mpm.generation import create_particles
+from fenicsx_mpm.materials import HenckyVonMises
+from fenicsx_mpm.motion import RigidRotation
+from fenicsx_mpm.problem import MPMProblem
+
+THETA, MESH_THETA, STEPS = 0.3, 0.1, 4  # body and mesh rotation per step; rotation steps
+STRETCH = 1.0 + 2e-3  # along z, isochoric; yield at about 1 + 5e-4
+AXIS, CENTRE = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+
+
+def cylinder_mesh(comm: MPI.Comm, size: float = 0.22):
+    """A gmsh cylinder ``r ≤ 1, 0 ≤ z ≤ 0.4`` of tetrahedra, and its boundary facets."""
+    import gmsh
+
+    if comm.rank == 0:
+        gmsh.initialize(interruptible=False)
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.option.setNumber("General.NumThreads", 1)
+        gmsh.model.add("cylinder")
+        gmsh.model.occ.addCylinder(0, 0, 0, 0, 0, 0.4, 1.0)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(3, [1], 1)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", size)
+        gmsh.model.mesh.generate(3)
+    try:
+        data = dolfinx.io.gmsh.model_to_mesh(gmsh.model if comm.rank == 0 else None, comm, 0)
+    finally:
+        if comm.rank == 0:
+            gmsh.finalize()
+    msh = data.mesh
+    msh.topology.create_connectivity(2, 3)
+    facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
+    return msh, facets
+
+
+def by_gid(comm: MPI.Comm, p, *arrays):
+    """The arrays of all ranks' particles, ordered by global id."""
+    gid = np.concatenate(comm.allgather(p.gid))
+    order = np.argsort(gid)
+    return [np.concatenate(comm.allgather(a))[order] for a in arrays]
+
+
+def stream(formulation: str, integration: str, steps: int = STEPS):
+    """Stretch the cylinder, then turn it ``steps`` times; compare with the rigid rotation.
+
+    Returns:
+        Per rotation step: the largest deviation of τ from ``R τ_1 Rᵀ`` relative to
+        ``max |τ_1|``, of the positions from ``R x_1``, of ε_p (relative), of J, and of
+        the total volume (relative); the particles that crossed a cell; the particle count.
+    """
+    comm = MPI.COMM_WORLD
+    msh, facets = cylinder_mesh(comm)
+    particles = create_particles(msh, "child-centroid")
+    n = comm.allreduce(len(particles), op=MPI.SUM)
+    material = HenckyVonMises(E=1e3, nu=0.3, rho_y=0.5)  # yield strain ≈ 4e-4
+    motion = RigidRotation(axis=AXIS, centre=CENTRE, angle_per_step=0.0)
+    prob = MPMProblem(
+        msh,
+        particles,
+        material,
+        formulation=formulation,
+        mesh_motion=motion,
+        integration=integration,
+        petsc_options_prefix=f"stream_{formulation}_{integration}_",
+    )
+    a = STRETCH**-0.5
+    stretch = np.diag([a, a, STRETCH]) - np.eye(3)
+    prob.set_bcs(
+        [prescribed(prob.V, facets, lambda x, f: f * (x - CENTRE) @ stretch.T, name="stretch")]
+    )
+    prob.solve_step()
+    p = prob.particles
+    tau1, x1, eps1, J1, vol1 = by_gid(comm, p, p.tau, p.x, p.eps_p, p.J, p.volume)
+    assert eps1.min() > 0.0  # every particle yielded: the state carried is plastic
+
+    motion.angle_per_step = MESH_THETA
+    prob.set_bcs(
+        [
+            prescribed_rotation(
+                prob.V, facets, axis=AXIS, centre=CENTRE, angle_per_step=THETA, name="turn"
+            )
+        ]
+    )
+    rows = []
+    for k in range(1, steps + 1):
+        result = prob.solve_step()
+        p = prob.particles
+        assert prob.lost_gids == []
+        tau, x, eps, J, vol = by_gid(comm, p, p.tau, p.x, p.eps_p, p.J, p.volume)
+        c, s = np.cos(k * THETA), np.sin(k * THETA)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        rows.append(
+            {
+                "tau": np.abs(tau - R @ tau1 @ R.T).max() / np.abs(tau1).max(),
+                "x": np.abs(x - x1 @ R.T).max(),
+                "eps_p": np.abs(eps - eps1).max() / eps1.max(),
+                "J": np.abs(J - J1).max(),
+                "volume": abs(vol.sum() / vol1.sum() - 1.0),
+                "crossed": result.particles_crossed,
+                "particles": len(tau),
+            }
+        )
+    return rows, n
+
+
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_filled_integration_keeps_the_stress_of_streaming_particles_objective(formulation):
+    rows, n = stream(formulation, "filled")
+    for row in rows:
+        assert row["particles"] == n  # none lost
+        assert row["tau"] <= 1e-8
+        assert row["x"] <= 1e-10
+        assert row["eps_p"] <= 1e-9
+        assert row["J"] <= 1e-12
+        assert row["volume"] <= 1e-12  # an isochoric flow keeps the volume
+    # The particles streamed through the mesh: 0.2 rad per step relative to it moves a
+    # particle at r = 0.5 by 0.1, about a child; most crossed a cell at every step.
+    assert min(row["crossed"] for row in rows) > 0.5 * n, rows
+
+
+def test_standard_integration_shows_the_cell_crossing_error():
+    rows, n = stream("F", "particles", steps=2)
+    # The first rotation step starts from particles where they were generated: exact.
+    assert rows[0]["tau"] <= 1e-8 and rows[0]["crossed"] > 0.5 * n
+    # After they crossed, the children's particle volumes no longer match the children:
+    # the stress of the same rigid rotation is off by a large fraction of itself.
+    assert rows[1]["tau"] > 0.05, rows[1]
+    assert all(row["particles"] == n for row in rows)
