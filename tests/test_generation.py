@@ -417,3 +417,23 @@ def test_split_ties_shares_points_on_child_boundaries():
     c2, w2 = particle_rule("child-centroid-split")
     np.testing.assert_allclose(c2, c, atol=1e-8)
     np.testing.assert_array_equal(w2, w)
+
+
+@pytest.mark.parametrize(("base", "per_child"), [("degree-2", 4), ("xg-3", 6), ("degree-1", 1)])
+def test_children_rule_puts_the_base_rule_in_every_child(base, per_child):
+    """``children-<rule>``: m points in each of the 8 children, integrating exactly what the
+    base rule integrates on each child (checked against a monomial's exact integral)."""
+    from fenicsx_mpm.subdivision import locate_child
+
+    points, weights = particle_rule(f"children-{base}")
+    assert points.shape == (8 * per_child, 3)
+    assert np.array_equal(np.bincount(locate_child(points), minlength=8), [per_child] * 8)
+    assert weights.sum() == pytest.approx(1.0 / 6.0, rel=1e-14)
+    # On the reference tetrahedron ∫ x y = 1/120 and ∫ x = 1/24; a rule of degree ≥ 2 on
+    # each child integrates the first exactly, one of degree 1 the second.
+    if base == "degree-1":
+        assert weights @ points[:, 0] == pytest.approx(1.0 / 24.0, rel=1e-12)
+    else:
+        assert weights @ (points[:, 0] * points[:, 1]) == pytest.approx(1.0 / 120.0, rel=1e-12)
+    with pytest.raises(ValueError, match="unknown particle rule"):
+        particle_rule("children-nonsense")

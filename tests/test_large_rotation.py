@@ -73,9 +73,10 @@ def stream(formulation: str, integration: str, steps: int = STEPS):
     """Stretch the cylinder, then turn it ``steps`` times; compare with the rigid rotation.
 
     Returns:
-        Per rotation step: the largest deviation of τ from ``R τ_1 Rᵀ`` relative to
-        ``max |τ_1|``, of the positions from ``R x_1``, of ε_p (relative), of J, and of
-        the total volume (relative); the particles that crossed a cell; the particle count.
+        Rows, the particle count and the problem. Per rotation step, a row holds the
+        largest deviation of τ from ``R τ_1 Rᵀ`` relative to ``max |τ_1|``, of the
+        positions from ``R x_1``, of ε_p (relative), of J, and of the total volume
+        (relative); the particles that crossed a cell; the particle count.
     """
     comm = MPI.COMM_WORLD
     msh, facets = cylinder_mesh(comm)
@@ -129,12 +130,12 @@ def stream(formulation: str, integration: str, steps: int = STEPS):
                 "particles": len(tau),
             }
         )
-    return rows, n
+    return rows, n, prob
 
 
 @pytest.mark.parametrize("formulation", ["F", "Fbar"])
 def test_filled_integration_keeps_the_stress_of_streaming_particles_objective(formulation):
-    rows, n = stream(formulation, "filled")
+    rows, n, _ = stream(formulation, "filled")
     for row in rows:
         assert row["particles"] == n  # none lost
         assert row["tau"] <= 1e-8
@@ -148,10 +149,55 @@ def test_filled_integration_keeps_the_stress_of_streaming_particles_objective(fo
 
 
 def test_standard_integration_shows_the_cell_crossing_error():
-    rows, n = stream("F", "particles", steps=2)
+    rows, n, _ = stream("F", "particles", steps=2)
     # The first rotation step starts from particles where they were generated: exact.
     assert rows[0]["tau"] <= 1e-8 and rows[0]["crossed"] > 0.5 * n
     # After they crossed, the children's particle volumes no longer match the children:
     # the stress of the same rigid rotation is off by a large fraction of itself.
     assert rows[1]["tau"] > 0.05, rows[1]
     assert all(row["particles"] == n for row in rows)
+
+
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_filled_integration_tangent_is_consistent_after_crossing(formulation):
+    """Taylor test of the tangent once children have been emptied and doubled.
+
+    After two rotation steps (the particles crossed cells; some children hold none, some
+    several), the remainder |r(Δu₀ + h d) − r(Δu₀) − h K d| of a plastic increment Δu₀
+    must fall as h²: the weights scaled to the children and the centroid points of the
+    emptied children are fixed within the step, so K stays the exact derivative.
+    """
+    comm = MPI.COMM_WORLD
+    prob = stream(formulation, "filled", steps=2)[2]
+    msh = prob.V.mesh
+    p = prob.particles
+    held = np.zeros(8 * msh.topology.index_map(3).size_local, dtype=bool)
+    held[p.cell * 8 + p.child] = True
+    emptied = comm.allreduce(int(np.count_nonzero(~held)), op=MPI.SUM)
+    assert emptied > 100, emptied  # the premise: emptied children take part
+
+    x = prob.V.tabulate_dof_coordinates() + prob.forms.Ug.x.array.reshape(-1, 3)
+    # Δu₀: an isochoric stretch along z past yield plus a smooth bend; d another field.
+    a = STRETCH**-0.5
+    du0 = (x @ (np.diag([a, a, STRETCH]) - np.eye(3)).T).ravel()
+    du0 += 1e-4 * np.stack([np.sin(3 * x[:, 1]), np.cos(2 * x[:, 0]), x[:, 0] * x[:, 1]], 1).ravel()
+    d = np.stack([np.cos(x[:, 2] + x[:, 0]), np.sin(2 * x[:, 1]), x[:, 1] ** 2], 1).ravel()
+
+    def norm(v):
+        return np.sqrt(comm.allreduce(float(v @ v), op=MPI.SUM))
+
+    r0, K, _ = prob.linearisation(du0)
+    xv, yv = K.createVecs()
+    xv.array[:] = d[: r0.size]
+    K.mult(xv, yv)
+    Kd = yv.array.copy()
+    for obj in (xv, yv, K):
+        obj.destroy()
+    errors = []
+    for h in (1e-5, 5e-6, 2.5e-6, 1.25e-6):
+        rh, Kh, _ = prob.linearisation(du0 + h * d)
+        Kh.destroy()
+        errors.append(norm(rh - r0 - h * Kd))
+    rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert errors[0] < 5e-2 * 1e-5 * norm(Kd), errors  # the remainder ≪ the first-order term
+    assert np.all(rates > 1.9), rates
