@@ -157,6 +157,7 @@ def test_material_parameters_out_of_range_are_refused(kwargs, match):
         ({"mesh_motion": "rotate"}, r"mesh_motion must be 'reset', 'follow' or a RigidRot"),
         ({"on_lost": "ignore"}, r"on_lost must be 'raise' or 'drop', got 'ignore'"),
         ({"predictor": "quadratic"}, r"predictor must be one of"),
+        ({"integration": "gauss"}, r"integration must be one of"),
     ],
 )
 def test_bad_problem_options_are_refused(cube, kwargs, match):
