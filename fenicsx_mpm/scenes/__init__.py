@@ -1,0 +1,8 @@
+"""The scenes of the demos: set-ups with a known answer, shared by demos, studies and tests.
+
+* :mod:`~fenicsx_mpm.scenes.stretch`: uniaxial stretch of the five-tet cube (paper Figs. 3-4);
+* :mod:`~fenicsx_mpm.scenes.column`: elastic column under its own weight;
+* :mod:`~fenicsx_mpm.scenes.fe_comparison`: one small-strain step against plain DOLFINx FE.
+
+The vane shear scene is :mod:`fenicsx_mpm.vane`.
+"""
