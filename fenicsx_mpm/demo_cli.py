@@ -61,10 +61,6 @@ class ArgumentErrors(list):
         if path is not None and not path.is_dir():
             self.append(f"--restart must be a folder of checkpoints, got {str(path)!r}")
 
-    def reason(self) -> str:
-        """All the messages on one line."""
-        return "; ".join(self)
-
 
 def add_checkpoint_arguments(parser: argparse.ArgumentParser, runs: str = "runs") -> None:
     """Add ``--checkpoint-every K`` and ``--restart PATH`` to a demo's parser.

@@ -24,6 +24,7 @@ import dolfinx.fem
 from fenicsx_mpm.boundary import DisplacementBC, fixed, prescribed_rotation
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import PARTICLE_FIELDS, MeshWriter, ParticleWriter, offscreen_pyvista
+from fenicsx_mpm.linear_solver import ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import VANE_TAGS
 from fenicsx_mpm.particles import ParticleSet
@@ -51,15 +52,9 @@ SOLVERS: dict[str, dict | None] = {
         "pc_type": "lu",
         "pc_factor_mat_solver_type": "superlu_dist",
     },
+    # GMRES + GAMG, the interpolation not reused between set-ups.
     "iterative": {
-        "ksp_type": "gmres",
-        "ksp_rtol": 1e-10,
-        "ksp_max_it": 2000,
-        "ksp_gmres_restart": 200,
-        "pc_type": "gamg",
-        "pc_gamg_threshold": 0.01,
-        "mg_levels_ksp_type": "chebyshev",
-        "mg_levels_pc_type": "jacobi",
+        k: v for k, v in ITERATIVE_PETSC_OPTIONS.items() if k != "pc_gamg_reuse_interpolation"
     },
 }
 """PETSc options of the demos' ``--solver`` choices (``None``: the problem's default)."""
