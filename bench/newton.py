@@ -81,14 +81,14 @@ from fenicsx_mpm import (
     MPMProblem,
     RigidRotation,
     rotation_matrix,
-    vane,
 )
 from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS, ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh
+from fenicsx_mpm.scenes import vane
 from fenicsx_mpm.subdivision import child_quadrature
 
-# The vane of the demo (fenicsx_mpm.vane): geometry, clay, boundary conditions.
+# The vane of the demo (fenicsx_mpm.scenes.vane): geometry, clay, boundary conditions.
 AXIS, CENTRE = vane.AXIS, vane.CENTRE
 E, NU, RHO_Y = vane.E, vane.NU, vane.RHO_Y
 

@@ -1,7 +1,7 @@
 # %% [markdown]
 # # The vane turned through a large angle: particles streaming through the rotating mesh
 #
-# The set-up of `demo_vane_shear.py` (`fenicsx_mpm.vane`: a cruciform vane $r_v = H = 0.05$
+# The set-up of `demo_vane_shear.py` (`fenicsx_mpm.scenes.vane`: a cruciform vane $r_v = H = 0.05$
 # m in a fixed cylinder of clay $R = 3 r_v$, smooth ends, Hencky–von Mises with $c_u =
 # \rho_y / \sqrt 2$), turned far beyond the paper's $2 \cdot 10^{-3}$ rad. The mesh turns
 # with the blade; the soil outside the failure cylinder $r = r_v$ stays put, so from about
@@ -55,13 +55,13 @@ from mpi4py import MPI
 
 import numpy as np
 
-from fenicsx_mpm import vane
 from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun
 from fenicsx_mpm.io import write_json
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import load_vane_mesh
 from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
+from fenicsx_mpm.scenes import vane
 
 # %%
 parser = argparse.ArgumentParser(description="Vane turned through a large angle, F and F-bar.")

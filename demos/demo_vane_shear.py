@@ -16,7 +16,7 @@
 # $T/\theta = 4 \pi \mu H / (1/r_v^2 - 1/R^2)$: $T_\text{lim}$ comes at $\theta \approx 1.4
 # \cdot 10^{-4}$ rad, so the first steps are small. Unmodified $\mathbf{F}$ on linear
 # tetrahedra locks (the soil flows at constant volume): its torque keeps rising. F̄ levels
-# off at $T_\text{lim}$. The scene is `fenicsx_mpm.vane`, the command-line contract
+# off at $T_\text{lim}$. The scene is `fenicsx_mpm.scenes.vane`, the command-line contract
 # `fenicsx_mpm.demo_cli`.
 #
 # ```
@@ -51,7 +51,6 @@ from mpi4py import MPI
 
 import numpy as np
 
-from fenicsx_mpm import vane
 from fenicsx_mpm.checkpoint import CheckpointError
 from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
 from fenicsx_mpm.io import write_json
@@ -60,6 +59,7 @@ from fenicsx_mpm.meshes import load_vane_mesh
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
+from fenicsx_mpm.scenes import vane
 
 # %%
 parser = argparse.ArgumentParser(description="Vane shear test (paper Fig. 5), F and F-bar.")

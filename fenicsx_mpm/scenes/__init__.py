@@ -2,7 +2,7 @@
 
 * :mod:`~fenicsx_mpm.scenes.stretch`: uniaxial stretch of the five-tet cube (paper Figs. 3-4);
 * :mod:`~fenicsx_mpm.scenes.column`: elastic column under its own weight;
-* :mod:`~fenicsx_mpm.scenes.fe_comparison`: one small-strain step against plain DOLFINx FE.
-
-The vane shear scene is :mod:`fenicsx_mpm.vane`.
+* :mod:`~fenicsx_mpm.scenes.fe_comparison`: one small-strain step against plain DOLFINx FE;
+* :mod:`~fenicsx_mpm.scenes.vane`: the vane shear test (paper Fig. 5), to small and large
+  rotations.
 """
