@@ -141,15 +141,6 @@ run.log(f"mesh {args.mesh}: {len(increments)} steps to {rotation[-1]:.3f} rad, T
 
 
 # %%
-def totals(p) -> np.ndarray:
-    """Total volume and mass of the particles, and the soil children holding none."""
-    held = np.zeros(8 * msh.topology.index_map(3).size_local, dtype=bool)
-    held[p.cell * 8 + p.child] = True
-    soil = np.repeat(np.isin(np.arange(held.size // 8), soil_cells), 8)
-    local = [p.volume.sum(), p.mass.sum(), np.count_nonzero(soil & ~held)]
-    return comm.allreduce(np.array(local, dtype=float), op=MPI.SUM)
-
-
 soil_cells = cell_tags.find(vane.VANE_TAGS["soil"])
 
 
@@ -169,7 +160,7 @@ def analysis(formulation: str) -> dict:
         integration=args.integration,
         on_lost="drop",  # counted and reported rather than ending the run
     )
-    start = totals(prob.particles)
+    start = vane.soil_totals(prob.particles, msh, soil_cells)
     keys = ("newton_solves", "step_time", "cuts", "particles_crossed", "lost_particles")
     rec = {"torque": [0.0], **{k: [] for k in keys}, "failed": None, "snapshots": []}
     rec.update(empty_children=[int(start[2])], volume_change=[0.0], mass_change=[0.0])
@@ -188,7 +179,7 @@ def analysis(formulation: str) -> dict:
             run.log(f"{formulation}: step {step} failed: {err}")
             break
         torque = result.torques["blade"]
-        now = totals(prob.particles)
+        now = vane.soil_totals(prob.particles, msh, soil_cells)
         rec["torque"].append(torque)
         rec["newton_solves"].append(result.iterations)
         rec["step_time"].append(result.wall_time)
@@ -209,7 +200,7 @@ def analysis(formulation: str) -> dict:
         while pending and rotation[step] >= pending[0] * (1 - 1e-9):
             pending.pop(0)
         if snap:
-            rec["snapshots"].append((rotation[step], slab(prob.particles)))
+            rec["snapshots"].append((rotation[step], vane.mid_height_slab(prob.particles)))
         k = args.write_every
         if writer and ((k > 0 and step % k == 0) or (k == 0 and snap) or step == len(increments)):
             writer.write(prob)
@@ -218,66 +209,17 @@ def analysis(formulation: str) -> dict:
     return rec
 
 
-def slab(p) -> np.ndarray | None:
-    """x, y and eps_p of the particles of the middle half of the height (on rank 0)."""
-    near = np.abs(p.x[:, 2] - vane.HEIGHT / 2) < 0.25 * vane.HEIGHT
-    rows = comm.gather(np.column_stack([p.x[near, :2], p.eps_p[near]]), root=0)
-    return np.concatenate(rows) if run.rank0 else None
-
-
 # %% [markdown]
 # ## Plots and summary
 
 
 # %%
-def plots(records: dict) -> dict:
-    """torque.png and section_<formulation>.png on rank 0; the picture names."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.2))
-    for f, r in records.items():
-        n = len(r["torque"])
-        ax.plot(rotation[:n], np.array(r["torque"]) / T_lim, ".-", ms=3, label=f)
-        bx.plot(rotation[1:n], r["particles_crossed"], ".-", ms=3, label=f"{f}: crossed")
-        bx.plot(rotation[:n], r["empty_children"], ":", label=f"{f}: empty children")
-    ax.axhspan(0.95, 1.05, color="grey", alpha=0.2, label="T_lim ± 5 %")
-    ax.set(xlabel="rotation θ (rad)", ylabel="T / T_lim", ylim=(0, 1.3))
-    ax.set_title(f"mesh {args.mesh}, integration {args.integration}")
-    bx.set(xlabel="rotation θ (rad)", ylabel="particles per step", yscale="symlog")
-    for a in (ax, bx):
-        a.legend(fontsize=8)
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(args.out / "torque.png", dpi=130)
-    plt.close(fig)
-    names = {}
-    for f, r in records.items():
-        shots = r["snapshots"]
-        if not shots:
-            continue
-        fig, axes = plt.subplots(1, len(shots), figsize=(3.6 * len(shots), 3.6), squeeze=False)
-        vmax = max(np.percentile(s[:, 2], 99) for _, s in shots) or 1.0
-        for a, (theta, s) in zip(axes[0], shots, strict=True):
-            sc = a.scatter(s[:, 0], s[:, 1], c=s[:, 2], s=0.5, cmap="viridis", vmin=0, vmax=vmax)
-            a.add_patch(plt.Circle((0, 0), vane.R_V, fill=False, color="r", lw=0.8))
-            lim = (-2 * vane.R_V, 2 * vane.R_V)
-            a.set(aspect="equal", xlim=lim, ylim=lim, xticks=[], yticks=[])
-            a.set_title(f"{f}: θ = {theta:.3g} rad", fontsize=9)
-        fig.colorbar(sc, ax=axes[0].tolist(), label="eps_p", shrink=0.8)
-        names[f] = f"section_{f}.png"
-        fig.savefig(args.out / names[f], dpi=130)
-        plt.close(fig)
-    return names
-
-
 def report(records: dict) -> None:
     """Write summary.json (and the plots) on rank 0, after each formulation."""
     if not run.rank0:
         return
-    pictures = plots(records)
+    title = f"mesh {args.mesh}, integration {args.integration}"
+    pictures = vane.large_rotation_figures(args.out, rotation, records, T_lim, title)
     plateau = {}
     for f, r in records.items():
         ratio = np.array(r["torque"]) / T_lim

@@ -112,9 +112,12 @@ def stream(formulation: str, integration: str, steps: int = STEPS):
         ]
     )
     rows = []
+    imap = msh.topology.index_map(3)
     for k in range(1, steps + 1):
+        before = by_gid(comm, prob.particles, imap.local_to_global(prob.particles.cell))[0]
         result = prob.solve_step()
         p = prob.particles
+        after = by_gid(comm, p, imap.local_to_global(p.cell))[0]
         assert prob.lost_gids == []
         tau, x, eps, J, vol = by_gid(comm, p, p.tau, p.x, p.eps_p, p.J, p.volume)
         c, s = np.cos(k * THETA), np.sin(k * THETA)
@@ -127,6 +130,7 @@ def stream(formulation: str, integration: str, steps: int = STEPS):
                 "J": np.abs(J - J1).max(),
                 "volume": abs(vol.sum() / vol1.sum() - 1.0),
                 "crossed": result.particles_crossed,
+                "crossed_by_gid": int(np.count_nonzero(after != before)),
                 "particles": len(tau),
             }
         )
@@ -143,6 +147,7 @@ def test_filled_integration_keeps_the_stress_of_streaming_particles_objective(fo
         assert row["eps_p"] <= 1e-9
         assert row["J"] <= 1e-12
         assert row["volume"] <= 1e-12  # an isochoric flow keeps the volume
+        assert row["crossed"] == row["crossed_by_gid"]  # the count, against global cells
     # The particles streamed through the mesh: 0.2 rad per step relative to it moves a
     # particle at r = 0.5 by 0.1, about a child; most crossed a cell at every step.
     assert min(row["crossed"] for row in rows) > 0.5 * n, rows

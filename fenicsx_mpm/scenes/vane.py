@@ -362,3 +362,90 @@ def torque_figure(
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def soil_totals(p: ParticleSet, msh: dolfinx.mesh.Mesh, soil_cells: np.ndarray) -> np.ndarray:
+    """Total particle volume and mass, and the soil children holding no particle (collective).
+
+    Args:
+        p: This rank's particles.
+        msh: The vane mesh.
+        soil_cells: Local indices of the soil cells (``cell_tags.find(VANE_TAGS["soil"])``).
+
+    Returns:
+        ``[volume, mass, empty children]`` summed over the ranks.
+    """
+    held = np.zeros(8 * msh.topology.index_map(3).size_local, dtype=bool)
+    held[p.cell * 8 + p.child] = True
+    soil = np.repeat(np.isin(np.arange(held.size // 8), soil_cells), 8)
+    local = [p.volume.sum(), p.mass.sum(), np.count_nonzero(soil & ~held)]
+    return msh.comm.allreduce(np.array(local, dtype=float), op=MPI.SUM)
+
+
+def mid_height_slab(p: ParticleSet, comm: MPI.Comm = MPI.COMM_WORLD) -> np.ndarray | None:
+    """x, y and eps_p of the particles in the middle half of the height, on rank 0.
+
+    Returns:
+        ``shape=(m, 3)`` on rank 0 (all ranks' particles), ``None`` elsewhere.
+    """
+    near = np.abs(p.x[:, 2] - HEIGHT / 2) < 0.25 * HEIGHT
+    rows = comm.gather(np.column_stack([p.x[near, :2], p.eps_p[near]]), root=0)
+    return np.concatenate(rows) if comm.rank == 0 else None
+
+
+def large_rotation_figures(
+    out: Path, rotation: np.ndarray, records: dict[str, dict], T_lim: float, title: str
+) -> dict[str, str]:
+    """``torque.png`` and ``section_<formulation>.png`` of a large-rotation run (rank 0).
+
+    Args:
+        out: The output folder.
+        rotation: The rotation after each step, from 0 (rad).
+        records: ``{formulation: record}`` with ``torque``, ``particles_crossed``,
+            ``empty_children`` and ``snapshots`` (``[(rotation, slab)]``, slabs from
+            :func:`mid_height_slab`).
+        T_lim: The limit torque.
+        title: Title of the torque panel.
+
+    Returns:
+        The names of the section pictures, by formulation.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.2))
+    for f, r in records.items():
+        n = len(r["torque"])
+        ax.plot(rotation[:n], np.array(r["torque"]) / T_lim, ".-", ms=3, label=f)
+        bx.plot(rotation[1:n], r["particles_crossed"], ".-", ms=3, label=f"{f}: crossed")
+        bx.plot(rotation[:n], r["empty_children"], ":", label=f"{f}: empty children")
+    ax.axhspan(0.95, 1.05, color="grey", alpha=0.2, label="T_lim ± 5 %")
+    ax.set(xlabel="rotation θ (rad)", ylabel="T / T_lim", ylim=(0, 1.3))
+    ax.set_title(title)
+    bx.set(xlabel="rotation θ (rad)", ylabel="particles per step", yscale="symlog")
+    for a in (ax, bx):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(Path(out) / "torque.png", dpi=130)
+    plt.close(fig)
+    names: dict[str, str] = {}
+    for f, r in records.items():
+        shots = r["snapshots"]
+        if not shots:
+            continue
+        fig, axes = plt.subplots(1, len(shots), figsize=(3.6 * len(shots), 3.6), squeeze=False)
+        vmax = max(np.percentile(s[:, 2], 99) for _, s in shots) or 1.0
+        for a, (theta, s) in zip(axes[0], shots, strict=True):
+            sc = a.scatter(s[:, 0], s[:, 1], c=s[:, 2], s=0.5, cmap="viridis", vmin=0, vmax=vmax)
+            a.add_patch(plt.Circle((0, 0), R_V, fill=False, color="r", lw=0.8))
+            lim = (-2 * R_V, 2 * R_V)
+            a.set(aspect="equal", xlim=lim, ylim=lim, xticks=[], yticks=[])
+            a.set_title(f"{f}: θ = {theta:.3g} rad", fontsize=9)
+        fig.colorbar(sc, ax=axes[0].tolist(), label="eps_p", shrink=0.8)
+        names[f] = f"section_{f}.png"
+        fig.savefig(Path(out) / names[f], dpi=130)
+        plt.close(fig)
+    return names
