@@ -1,0 +1,70 @@
+"""The large-rotation vane demo on the small layered mesh, a few large steps past crossing.
+
+References: the limit torque ``T_lim = 2π r_v² H c_u`` of a perfectly plastic soil, which
+holds however far the vane turns (F̄ must stay within the demo's ±5 % band from the
+plateau on); no particle may leave the closed container; the plastic flow is isochoric
+and the elastic dilatation tiny, so the total particle volume stays within 1e-6; the
+particles must really have streamed through the mesh. On 2 ranks the run must give the
+same torques (the parallel LU differs from run to run only by round-off).
+"""
+
+import numpy as np
+import pytest
+from demo_runs import error_line, run_demo, write_tiny_vane_mesh
+
+DEMO = "demo_vane_large_rotation.py"
+# 24 steps: 8 small ones to the plateau, then growing to 2e-3 rad, to 0.03 rad.
+SHORT = ("--formulation", "Fbar", "--target", "0.03", "--no-xdmf", "--snapshots", "0.03")
+
+
+def check_run(s: dict) -> np.ndarray:
+    assert s["error"] is None and s["failed"] == {"Fbar": None}
+    assert s["rotation"][-1] == pytest.approx(0.03, rel=1e-12)
+    ratio = np.array(s["torque_ratio"]["Fbar"])
+    assert np.allclose(ratio * s["torque_limit_analytical"], s["torque"]["Fbar"], rtol=1e-14)
+    plateau = s["plateau"]["Fbar"]
+    assert plateau["within_5pct"], plateau
+    late = ratio[np.array(s["rotation"]) >= plateau["from_rotation"]]
+    assert np.all(np.abs(late - 1.0) <= 0.05)
+    assert s["lost_particles"]["Fbar"][-1] == 0
+    assert s["mass_change"]["Fbar"][-1] == 0.0
+    assert max(abs(v) for v in s["volume_change"]["Fbar"]) < 1e-6
+    crossed = s["particles_crossed"]["Fbar"]
+    assert s["particles_crossed_total"]["Fbar"][-1] == sum(crossed)
+    assert sum(crossed) > 0.1 * s["particles"]["Fbar"]  # they streamed through the mesh
+    assert crossed[0] == 0  # not before the band has formed
+    return np.array(s["torque"]["Fbar"])
+
+
+@pytest.mark.serial
+def test_large_rotation_torque_stays_in_the_band(tmp_path):
+    s = run_demo(DEMO, tmp_path / "one", *SHORT, timeout=900)[1]
+    check_run(s)
+    assert s["pictures"]["Fbar"] == "section_Fbar.png"
+    assert (tmp_path / "one" / "torque.png").exists()
+
+
+@pytest.mark.serial
+def test_large_rotation_on_two_ranks_gives_the_same_torques(tmp_path):
+    one = check_run(run_demo(DEMO, tmp_path / "one", *SHORT, timeout=900)[1])
+    two = check_run(run_demo(DEMO, tmp_path / "two", *SHORT, ranks=2, timeout=900)[1])
+    assert np.allclose(two, one, rtol=1e-6, atol=0.0)
+
+
+@pytest.mark.serial
+def test_large_rotation_refuses_bad_arguments_before_any_work(tmp_path):
+    proc, s = run_demo(DEMO, tmp_path, "--growth", "0.5", "--snapshots", "a,b", status=1)
+    assert "--growth must be ≥ 1" in s["error"] and "--snapshots" in s["error"]
+    assert error_line(proc, DEMO).endswith(s["error"])
+    assert s["torque"] == {}
+
+
+@pytest.mark.serial
+def test_tiny_mesh_writes_the_particles_of_the_section(tmp_path):
+    mesh = write_tiny_vane_mesh(tmp_path / "tiny.xdmf")
+    args = ("--mesh", str(mesh), "--target", "0.004", "--snapshots", "0.002,0.004")
+    s = run_demo(DEMO, tmp_path / "out", *args, "--no-xdmf")[1]
+    assert s["error"] is None
+    assert set(s["pictures"]) == {"torque", "F", "Fbar"}
+    # Locking: F is stiffer than F̄ at every step after the first.
+    assert np.all(np.array(s["torque"]["F"][2:]) > np.array(s["torque"]["Fbar"][2:]))
