@@ -1,0 +1,840 @@
+"""Output for ParaView as VTKHDF time series: particle clouds and mesh fields.
+
+ParaView 5.12 and later open ``.vtkhdf`` files with VTK's own ``vtkHDFReader``, the reader
+in the VTK Python wheel; the files follow the VTKHDF format, version 2 with temporal data:
+one ``/VTKHDF`` group, the geometry and the fields of all steps appended to one dataset
+each, and a ``Steps`` group saying where each step starts (``Values`` the times,
+``PointOffsets``, ``PartOffsets``, ``CellOffsets``, ``ConnectivityIdOffsets``,
+``PointDataOffsets/<field>``, ``CellDataOffsets/<field>``).
+
+:class:`ParticleVTKHDFWriter` writes the material points as *PolyData* with one vertex
+cell per particle; the count changes from step to step. :class:`MeshVTKHDFWriter` writes
+fields on the mesh of the 8 linear children of every parent, like the XDMF
+:class:`~fenicsx_mpm.io.MeshWriter` (continuous fields at the P1-iso-P2 nodes, DG0 fields
+as cell data), as an *UnstructuredGrid* whose topology is written once and whose nodes
+may move.
+
+Which HDF5: the files are written with the HDF5 library that DOLFINx already loaded (its
+parallel build, through :mod:`ctypes`), so no second HDF5 enters the process (an h5py
+wheel brings its own, and two HDF5 libraries in one process have crashed); every rank
+writes its own rows with collective MPI-IO, nothing is gathered. VTK's reader uses VTK's
+own HDF5, whose symbols are renamed (``vtkhdf5_H5...``) and so coexist with it.
+``dolfinx.io.vtkhdf`` does not serve here: it writes one scalar point field named ``u`` at
+the geometry nodes of a fixed mesh.
+
+Each step is one *part* of the file, with the rows of all ranks in rank order; the file is
+closed after every step, so a run that stops keeps every step already written.
+"""
+
+import ctypes
+import ctypes.util
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Self
+
+from mpi4py import MPI
+
+import numpy as np
+
+import basix
+import basix.ufl
+import dolfinx
+import dolfinx.fem
+import dolfinx.mesh
+
+from fenicsx_mpm.io import DEFAULT_PARTICLE_FIELDS, PARTICLE_FIELDS, check_writable_folder
+from fenicsx_mpm.particles import ParticleSet
+from fenicsx_mpm.subdivision import CHILD_NODES
+
+__all__ = ["MeshVTKHDFWriter", "ParticleVTKHDFWriter"]
+
+# --------------------------------------------------------------------------------------
+# HDF5 through ctypes
+# --------------------------------------------------------------------------------------
+
+_hid = ctypes.c_int64
+_hsize = ctypes.c_uint64
+_H5P_DEFAULT = 0
+_H5F_ACC_RDWR = 0x0001
+_H5F_ACC_TRUNC = 0x0002
+_H5S_SCALAR = 0
+_H5S_SELECT_SET = 0
+_H5S_UNLIMITED = 2**64 - 1
+_H5FD_MPIO_COLLECTIVE = 1
+_H5T_STR_NULLTERM = 0
+
+# numpy dtype -> name of the HDF5 native type global
+_NATIVE = {
+    np.dtype(np.float64): "H5T_NATIVE_DOUBLE_g",
+    np.dtype(np.float32): "H5T_NATIVE_FLOAT_g",
+    np.dtype(np.int64): "H5T_NATIVE_LLONG_g",
+    np.dtype(np.int32): "H5T_NATIVE_INT_g",
+    np.dtype(np.uint8): "H5T_NATIVE_UCHAR_g",
+}
+
+
+def _loaded_hdf5_path() -> str | None:
+    """The HDF5 library already mapped into this process (by DOLFINx), if one is."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.rsplit(maxsplit=1)[-1]
+                name = Path(path).name
+                if name.startswith("libhdf5.so") or name.startswith("libhdf5-"):
+                    return path
+    except OSError:
+        pass
+    return None
+
+
+class _HDF5:
+    """The few HDF5 C functions the writers need, from the library DOLFINx links."""
+
+    _instance: "_HDF5 | None" = None
+
+    @classmethod
+    def get(cls) -> "_HDF5":
+        if cls._instance is None:
+            cls._instance = cls()
+        return cls._instance
+
+    def __init__(self):
+        import dolfinx.cpp  # noqa: F401  (maps DOLFINx's HDF5 into the process first)
+
+        path = _loaded_hdf5_path() or ctypes.util.find_library("hdf5")
+        if path is None:
+            raise RuntimeError("VTKHDF output: no HDF5 library found (DOLFINx links one)")
+        lib = ctypes.CDLL(path)
+        self.lib = lib
+        self.path = path
+        sig = {
+            "H5open": ([], ctypes.c_int),
+            "H5Pcreate": ([_hid], _hid),
+            "H5Pclose": ([_hid], ctypes.c_int),
+            "H5Pset_chunk": ([_hid, ctypes.c_int, ctypes.POINTER(_hsize)], ctypes.c_int),
+            "H5Fcreate": ([ctypes.c_char_p, ctypes.c_uint, _hid, _hid], _hid),
+            "H5Fopen": ([ctypes.c_char_p, ctypes.c_uint, _hid], _hid),
+            "H5Fclose": ([_hid], ctypes.c_int),
+            "H5Gcreate2": ([_hid, ctypes.c_char_p, _hid, _hid, _hid], _hid),
+            "H5Gclose": ([_hid], ctypes.c_int),
+            "H5Screate": ([ctypes.c_int], _hid),
+            "H5Screate_simple": (
+                [ctypes.c_int, ctypes.POINTER(_hsize), ctypes.POINTER(_hsize)],
+                _hid,
+            ),
+            "H5Sselect_hyperslab": (
+                [_hid, ctypes.c_int] + [ctypes.POINTER(_hsize)] * 4,
+                ctypes.c_int,
+            ),
+            "H5Sselect_none": ([_hid], ctypes.c_int),
+            "H5Sclose": ([_hid], ctypes.c_int),
+            "H5Dcreate2": ([_hid, ctypes.c_char_p, _hid, _hid, _hid, _hid, _hid], _hid),
+            "H5Dopen2": ([_hid, ctypes.c_char_p, _hid], _hid),
+            "H5Dset_extent": ([_hid, ctypes.POINTER(_hsize)], ctypes.c_int),
+            "H5Dget_space": ([_hid], _hid),
+            "H5Dwrite": ([_hid, _hid, _hid, _hid, _hid, ctypes.c_void_p], ctypes.c_int),
+            "H5Dclose": ([_hid], ctypes.c_int),
+            "H5Acreate2": ([_hid, ctypes.c_char_p, _hid, _hid, _hid, _hid], _hid),
+            "H5Aopen": ([_hid, ctypes.c_char_p, _hid], _hid),
+            "H5Aexists": ([_hid, ctypes.c_char_p], ctypes.c_int),
+            "H5Awrite": ([_hid, _hid, ctypes.c_void_p], ctypes.c_int),
+            "H5Aclose": ([_hid], ctypes.c_int),
+            "H5Tcopy": ([_hid], _hid),
+            "H5Tset_size": ([_hid, ctypes.c_size_t], ctypes.c_int),
+            "H5Tset_strpad": ([_hid, ctypes.c_int], ctypes.c_int),
+            "H5Tclose": ([_hid], ctypes.c_int),
+            "H5Oopen": ([_hid, ctypes.c_char_p, _hid], _hid),
+            "H5Oclose": ([_hid], ctypes.c_int),
+        }
+        for name, (args, res) in sig.items():
+            fn = getattr(lib, name)
+            fn.argtypes, fn.restype = args, res
+        self._call("H5open")
+        # Property-list classes and native types are globals filled in by H5open.
+        self.FILE_ACCESS = _hid.in_dll(lib, "H5P_CLS_FILE_ACCESS_ID_g").value
+        self.DATASET_CREATE = _hid.in_dll(lib, "H5P_CLS_DATASET_CREATE_ID_g").value
+        self.DATASET_XFER = _hid.in_dll(lib, "H5P_CLS_DATASET_XFER_ID_g").value
+        self.C_S1 = _hid.in_dll(lib, "H5T_C_S1_g").value
+        self.native = {dt: _hid.in_dll(lib, g).value for dt, g in _NATIVE.items()}
+        try:
+            mpio = (lib.H5Pset_fapl_mpio, lib.H5Pset_dxpl_mpio)
+        except AttributeError:
+            mpio = None
+        if mpio is not None:
+            # MPI_Comm / MPI_Info are ints in MPICH and pointers in Open MPI.
+            handle = ctypes.c_int if MPI._sizeof(MPI.Comm) == 4 else ctypes.c_void_p
+            mpio[0].argtypes = [_hid, handle, handle]
+            mpio[0].restype = ctypes.c_int
+            mpio[1].argtypes = [_hid, ctypes.c_int]
+            mpio[1].restype = ctypes.c_int
+        self.mpio = mpio
+
+    def _call(self, name: str, *args):
+        result = getattr(self.lib, name)(*args)
+        if result < 0:
+            raise RuntimeError(f"VTKHDF output: HDF5 call {name} failed")
+        return result
+
+
+def _dims(values: Iterable[int]) -> ctypes.Array:
+    values = list(values)
+    return (_hsize * len(values))(*values)
+
+
+class _File:
+    """An HDF5 file opened collectively on ``comm``: groups, attributes, appendable datasets.
+
+    Datasets are chunked with an unlimited first dimension; :meth:`append` grows one by the
+    rows of all ranks and writes each rank's rows at its offset (collective in parallel).
+    """
+
+    def __init__(self, comm: MPI.Comm, path: Path, mode: str):
+        self.h5 = h5 = _HDF5.get()
+        self.comm = comm
+        fapl = h5._call("H5Pcreate", h5.FILE_ACCESS)
+        self.dxpl = h5._call("H5Pcreate", h5.DATASET_XFER)
+        try:
+            if comm.size > 1:
+                if h5.mpio is None:
+                    raise RuntimeError(
+                        f"VTKHDF output: the HDF5 library {h5.path} is serial; "
+                        "writing on several ranks needs parallel HDF5"
+                    )
+                comm_h, info_h = MPI._handleof(comm), MPI._handleof(MPI.INFO_NULL)
+                if (
+                    h5.mpio[0](fapl, comm_h, info_h) < 0
+                    or h5.mpio[1](self.dxpl, _H5FD_MPIO_COLLECTIVE) < 0
+                ):
+                    raise RuntimeError("VTKHDF output: HDF5 MPI-IO set-up failed")
+            name = str(path).encode()
+            if mode == "w":
+                self.fid = h5._call("H5Fcreate", name, _H5F_ACC_TRUNC, _H5P_DEFAULT, fapl)
+            else:
+                self.fid = h5._call("H5Fopen", name, _H5F_ACC_RDWR, fapl)
+        finally:
+            h5._call("H5Pclose", fapl)
+
+    def close(self) -> None:
+        self.h5._call("H5Pclose", self.dxpl)
+        self.h5._call("H5Fclose", self.fid)
+
+    def group(self, name: str) -> None:
+        self.h5._call("H5Gclose", self.h5._call("H5Gcreate2", self.fid, name.encode(), 0, 0, 0))
+
+    def attribute(self, obj: str, name: str, value: str | np.ndarray) -> None:
+        """Create or overwrite attribute ``name`` of group ``obj`` (every rank, same value)."""
+        h5 = self.h5
+        loc = h5._call("H5Oopen", self.fid, obj.encode(), 0)
+        try:
+            if isinstance(value, str):
+                data = value.encode()
+                dtype = h5._call("H5Tcopy", h5.C_S1)
+                h5._call("H5Tset_size", dtype, len(data) + 1)
+                h5._call("H5Tset_strpad", dtype, _H5T_STR_NULLTERM)
+                space = h5._call("H5Screate", _H5S_SCALAR)
+                buffer = ctypes.create_string_buffer(data, len(data) + 1)
+                pointer = ctypes.cast(buffer, ctypes.c_void_p)
+            else:
+                arr = np.ascontiguousarray(value)
+                dtype = h5._call("H5Tcopy", h5.native[arr.dtype])
+                space = h5._call("H5Screate_simple", 1, _dims([arr.size]), None)
+                pointer = arr.ctypes.data_as(ctypes.c_void_p)
+            try:
+                if h5.lib.H5Aexists(loc, name.encode()) > 0:
+                    attr = h5._call("H5Aopen", loc, name.encode(), 0)
+                else:
+                    attr = h5._call("H5Acreate2", loc, name.encode(), dtype, space, 0, 0)
+                h5._call("H5Awrite", attr, dtype, pointer)
+                h5._call("H5Aclose", attr)
+            finally:
+                h5._call("H5Sclose", space)
+                h5._call("H5Tclose", dtype)
+        finally:
+            h5._call("H5Oclose", loc)
+
+    def create(self, name: str, dtype: np.dtype, trailing: tuple[int, ...], chunk_rows: int):
+        """An empty dataset of rows ``trailing`` (chunked, growable along the rows)."""
+        h5 = self.h5
+        rank = 1 + len(trailing)
+        space = h5._call(
+            "H5Screate_simple",
+            rank,
+            _dims([0, *trailing]),
+            _dims([_H5S_UNLIMITED, *trailing]),
+        )
+        dcpl = h5._call("H5Pcreate", h5.DATASET_CREATE)
+        try:
+            h5._call("H5Pset_chunk", dcpl, rank, _dims([chunk_rows, *trailing]))
+            dset = h5._call(
+                "H5Dcreate2", self.fid, name.encode(), h5.native[dtype], space, 0, dcpl, 0
+            )
+            h5._call("H5Dclose", dset)
+        finally:
+            h5._call("H5Pclose", dcpl)
+            h5._call("H5Sclose", space)
+
+    def append(self, name: str, local: np.ndarray, start: int, old: int, new: int) -> None:
+        """Grow dataset ``name`` from ``old`` to ``new`` rows; write ``local`` at ``old + start``.
+
+        Collective: every rank calls it with the same ``old`` and ``new``.
+        """
+        h5 = self.h5
+        local = np.ascontiguousarray(local)
+        trailing = local.shape[1:]
+        rank = 1 + len(trailing)
+        dset = h5._call("H5Dopen2", self.fid, name.encode(), 0)
+        try:
+            if new != old:
+                h5._call("H5Dset_extent", dset, _dims([new, *trailing]))
+            fspace = h5._call("H5Dget_space", dset)
+            rows = local.shape[0]
+            if not rows:  # H5Dwrite wants a buffer even when nothing is selected
+                local = np.zeros((1, *trailing), dtype=local.dtype)
+            mspace = h5._call("H5Screate_simple", rank, _dims(local.shape), None)
+            try:
+                if rows:
+                    zero = _dims([0] * rank)
+                    count = _dims([rows, *trailing])
+                    h5._call(
+                        "H5Sselect_hyperslab",
+                        fspace,
+                        _H5S_SELECT_SET,
+                        _dims([old + start] + [0] * len(trailing)),
+                        None,
+                        count,
+                        None,
+                    )
+                    h5._call(
+                        "H5Sselect_hyperslab", mspace, _H5S_SELECT_SET, zero, None, count, None
+                    )
+                else:
+                    h5._call("H5Sselect_none", fspace)
+                    h5._call("H5Sselect_none", mspace)
+                h5._call(
+                    "H5Dwrite",
+                    dset,
+                    h5.native[local.dtype],
+                    mspace,
+                    fspace,
+                    self.dxpl,
+                    local.ctypes.data_as(ctypes.c_void_p),
+                )
+            finally:
+                h5._call("H5Sclose", mspace)
+                h5._call("H5Sclose", fspace)
+        finally:
+            h5._call("H5Dclose", dset)
+
+
+# --------------------------------------------------------------------------------------
+# A VTKHDF time series
+# --------------------------------------------------------------------------------------
+
+_VERSION = np.array([2, 2], dtype=np.int32)
+_CHUNK_BYTES = 1 << 20  # per chunk of a bulk dataset (points, connectivity, fields)
+_STEP_CHUNK = 64  # rows per chunk of a per-step dataset (times, offsets, counts)
+
+
+def _field_dtype(values: np.ndarray) -> np.dtype:
+    """The stored type: floats as float64 or float32, integers as int32 or int64."""
+    if values.dtype in (np.float32, np.float64, np.int32, np.int64):
+        return values.dtype
+    if np.issubdtype(values.dtype, np.floating):
+        return np.dtype(np.float64)
+    if np.issubdtype(values.dtype, np.integer) or values.dtype == np.bool_:
+        return np.dtype(np.int64)
+    raise ValueError(f"dtype {values.dtype} cannot be written")
+
+
+class _Series:
+    """A VTKHDF file grown step by step: dataset sizes, times, fields, the file's mode."""
+
+    def __init__(self, comm: MPI.Comm, filename: str | Path, name: str, kind: str):
+        path = Path(filename)
+        if path.suffix != ".vtkhdf":
+            raise ValueError(f"{name}: the file name must end in .vtkhdf, got {str(filename)!r}")
+        self.comm = comm
+        self.path = path
+        self.name = name
+        self.kind = kind
+        self.rows: dict[str, int] = {}
+        self.times: list[float] = []
+        self.signature: dict[str, tuple[str, np.dtype, tuple[int, ...]]] | None = None
+        self.closed = False
+        check_writable_folder(comm, path.parent, f"{name}: the output folder")
+
+    def check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError(f"{self.name}: write after close ({self.path})")
+
+    def check_time(self, t: float) -> None:
+        if not np.isfinite(t):
+            raise ValueError(f"{self.name}: time {t} is not finite")
+        if self.times and not float(t) > self.times[-1]:
+            raise ValueError(f"{self.name}: time {t} does not follow the last one {self.times[-1]}")
+
+    def agree(self, fields: Mapping[str, tuple[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        """Check the fields against the other ranks and the first step (collective).
+
+        ``fields`` maps a name to ``(center, local values)``, ``center`` ``"Point"`` or
+        ``"Cell"``. Ranks without rows take the type and shape of the others; every later
+        step must bring the same names, centers and per-entity shapes, and values of the
+        same kind (float or integer) as the first.
+
+        Raises:
+            ValueError: On every rank, naming the field, if ranks or steps disagree.
+        """
+        local = {}
+        for name, (center, values) in fields.items():
+            dtype = _field_dtype(values)
+            local[name] = (center, dtype.str, values.shape[1:], values.shape[0] > 0)
+        everyone = self.comm.allgather(local)
+        error = None
+        if any(set(d) != set(local) for d in everyone):
+            error = f"{self.name}: the ranks write different fields"
+        agreed: dict[str, tuple[str, np.dtype, tuple[int, ...]]] = {}
+        for name in local if error is None else ():
+            sigs = {(d[name][0], d[name][1], d[name][2]) for d in everyone if d[name][3]}
+            if not sigs:  # no rank has rows: take rank 0's
+                sigs = {everyone[0][name][:3]}
+            if len(sigs) > 1:
+                error = f"{self.name}: field {name!r} differs between ranks: {sorted(sigs)}"
+                break
+            center, dtype, shape = sigs.pop()
+            agreed[name] = (center, np.dtype(dtype), tuple(shape))
+        if error is None and self.signature is not None:
+            old, new = self.signature, agreed
+            if set(old) != set(new):
+                error = (
+                    f"{self.name}: the fields {sorted(new)} differ from those of the first "
+                    f"step {sorted(old)}"
+                )
+            for name in old if error is None else ():
+                if old[name][0] != new[name][0] or old[name][2] != new[name][2]:
+                    error = (
+                        f"{self.name}: field {name!r} is {new[name][0]} data of shape "
+                        f"{new[name][2]}, at the first step {old[name][0]} data of shape "
+                        f"{old[name][2]}"
+                    )
+                elif old[name][1].kind != new[name][1].kind and old[name][1].kind != "f":
+                    error = (
+                        f"{self.name}: field {name!r} has dtype {new[name][1]}, "
+                        f"at the first step {old[name][1]}"
+                    )
+                if error is not None:
+                    break
+            agreed = {name: old[name] for name in new} if error is None else agreed
+        if error is not None:
+            raise ValueError(error)
+        if self.signature is None:
+            self.signature = agreed
+        out = {}
+        for name, (_, values) in fields.items():
+            _, dtype, shape = agreed[name]
+            # VTK arrays are tuples of components: a tensor becomes 9 of them, row-major.
+            rows = values.shape[0]
+            values = np.asarray(values, dtype=dtype).reshape(rows, *shape)
+            out[name] = values.reshape(rows, int(np.prod(shape))) if len(shape) > 1 else values
+        return out
+
+    def open(self) -> _File:
+        """Open the file (created, with the /VTKHDF group and its attributes, at step 0)."""
+        if self.times:
+            return _File(self.comm, self.path, "a")
+        f = _File(self.comm, self.path, "w")
+        self.rows = {}
+        for group in ("/VTKHDF", "/VTKHDF/Steps"):
+            f.group(group)
+        f.attribute("/VTKHDF", "Version", _VERSION)
+        f.attribute("/VTKHDF", "Type", self.kind)
+        return f
+
+    def append(
+        self,
+        f: _File,
+        name: str,
+        local: np.ndarray,
+        start: int,
+        total: int,
+        *,
+        at: int | None = None,
+        step: bool = False,
+    ) -> None:
+        """Write ``total`` rows to dataset ``name`` from row ``at`` (its end by default).
+
+        This rank's ``local`` rows go to ``at + start``; the dataset grows to hold them.
+        ``step`` marks a dataset with one row per step (smaller chunks). Collective.
+        """
+        local = np.asarray(local)
+        if name not in self.rows:
+            row_bytes = local.dtype.itemsize * int(np.prod(local.shape[1:], dtype=int))
+            chunk = _STEP_CHUNK if step else max(1, _CHUNK_BYTES // max(row_bytes, 1))
+            f.create(name, local.dtype, local.shape[1:], chunk)
+            self.rows[name] = 0
+        old = self.rows[name]
+        at = old if at is None else at
+        new = max(old, at + total)
+        f.append(name, local, at + start - old, old, new)
+        self.rows[name] = new
+
+    def append_root(self, f: _File, name: str, values) -> None:
+        """Append rows known on every rank (a count, an offset, the time), written by rank 0."""
+        values = np.asarray(values)
+        values = values.reshape(1) if values.ndim == 0 else values
+        local = values if self.comm.rank == 0 else values[:0]
+        self.append(f, name, local, 0, values.shape[0], step=True)
+
+    def finish_step(self, f: _File, t: float) -> None:
+        """Record time ``t`` and the step count, then close the file."""
+        self.append_root(f, "/VTKHDF/Steps/Values", np.float64(t))
+        f.attribute("/VTKHDF/Steps", "NSteps", np.array([len(self.times) + 1], dtype=np.int32))
+        f.close()
+        self.times.append(float(t))
+
+
+class _SeriesWriter:
+    """File name, times, closing and context management shared by the writers."""
+
+    _series: _Series
+
+    @property
+    def filename(self) -> Path:
+        """The ``.vtkhdf`` file."""
+        return self._series.path
+
+    @property
+    def times(self) -> list[float]:
+        """The times written so far."""
+        return list(self._series.times)
+
+    def close(self) -> None:
+        """Finish the series (the file is already complete after each write)."""
+        self._series.closed = True
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _int64(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.int64)
+
+
+class ParticleVTKHDFWriter(_SeriesWriter):
+    """A time series of particle point clouds as a VTKHDF PolyData file.
+
+    Every rank writes the particles it owns, in parallel; in each step they follow in rank
+    order (use the ``gid`` field to follow a particle). Each call to :meth:`write` adds a
+    step whose points are the particle positions, each a vertex cell, with one point-data
+    array per field; the number of particles may change from step to step and between
+    ranks.
+
+    Args:
+        comm: Communicator of the particle sets (collective: all ranks call every method).
+        filename: The ``.vtkhdf`` file.
+        fields: Names from :data:`~fenicsx_mpm.io.PARTICLE_FIELDS` to write at every step.
+
+    Note:
+        Fields keep their type: integer fields (``material``, ``gid``, ...) are stored as
+        int32 or int64 as they come, tensors (``tau``, ``F``) as 9 components in row-major
+        order. Every step must write the same fields. A step where no rank has a particle is
+        written with no points.
+
+    Example:
+        >>> with ParticleVTKHDFWriter(MPI.COMM_WORLD, "out/particles.vtkhdf") as writer:
+        ...     writer.write(0.0, particles)
+    """
+
+    def __init__(
+        self,
+        comm: MPI.Comm,
+        filename: str | Path,
+        *,
+        fields: Iterable[str] = DEFAULT_PARTICLE_FIELDS,
+    ):
+        self.fields = tuple(fields)
+        unknown = [f for f in self.fields if f not in PARTICLE_FIELDS]
+        if unknown:
+            raise ValueError(
+                f"ParticleVTKHDFWriter: unknown fields {unknown}; known: {sorted(PARTICLE_FIELDS)}"
+            )
+        self._series = _Series(comm, filename, "ParticleVTKHDFWriter", "PolyData")
+        self._offsets_end = 0  # where the next step's vertex offsets start
+
+    def write(
+        self, t: float, particles: ParticleSet, extra: Mapping[str, np.ndarray] | None = None
+    ) -> None:
+        """Append the particles at time ``t`` (collective).
+
+        Args:
+            t: Time (or load factor) of the step; must increase from step to step.
+            particles: This rank's particles.
+            extra: More per-particle fields, each ``shape=(n, ...)`` with
+                ``n = len(particles)``; the same names at every step.
+
+        Raises:
+            ValueError: If ``t`` does not increase, an extra field has a wrong shape or
+                clashes with a field name, or the fields differ from those of the first
+                step or between ranks.
+            RuntimeError: After :meth:`close`.
+        """
+        series = self._series
+        series.check_open()
+        series.check_time(t)
+        n = len(particles)
+        fields: dict[str, tuple[str, np.ndarray]] = {}
+        for name in self.fields:
+            fields[name] = ("Point", np.asarray(PARTICLE_FIELDS[name](particles)))
+        for name, value in (extra or {}).items():
+            value = np.asarray(value)
+            if name in fields:
+                raise ValueError(f"ParticleVTKHDFWriter: extra field {name!r} clashes with a field")
+            if value.shape[:1] != (n,):
+                raise ValueError(
+                    f"ParticleVTKHDFWriter: extra field {name!r} has shape {value.shape}, "
+                    f"expected ({n}, ...)"
+                )
+            fields[name] = ("Point", value)
+        data = series.agree(fields)
+        comm = series.comm
+        counts = comm.allgather(n)
+        start, total = sum(counts[: comm.rank]), sum(counts)
+        x = np.asarray(particles.x, dtype=np.float64)
+
+        f = series.open()
+        root = "/VTKHDF"
+        if not series.times:
+            for group in ("PointData", "Steps/PointDataOffsets", *_TOPOLOGIES):
+                f.group(f"{root}/{group}")
+        before = series.rows.get(f"{root}/Points", 0)  # points of the earlier steps
+        series.append_root(f, f"{root}/NumberOfPoints", _int64(total))
+        series.append(f, f"{root}/Points", x, start, total)
+        # One vertex cell per particle: connectivity 0..N-1 within the step, offsets 0..N.
+        vertices = f"{root}/Vertices"
+        series.append_root(f, f"{vertices}/NumberOfCells", _int64(total))
+        series.append_root(f, f"{vertices}/NumberOfConnectivityIds", _int64(total))
+        series.append(
+            f, f"{vertices}/Connectivity", _int64(np.arange(start, start + n)), start, total
+        )
+        # vtkHDFReader finds a step's offsets after N + 1 entries of each earlier step with
+        # particles and none of an empty step (it counts the earlier parts whose cells come
+        # before the step's first cell). So an empty step owns no entry: it reads the single
+        # 0 at the next position, which the next step with particles overwrites with its own
+        # leading 0.
+        at = self._offsets_end
+        first = 0 if comm.rank == 0 else start + 1
+        offsets = _int64(np.arange(first, start + n + 1))
+        series.append(f, f"{vertices}/Offsets", offsets, first, total + 1, at=at)
+        self._offsets_end = at + total + 1 if total else at
+        for topology in _TOPOLOGIES[1:]:
+            for count in ("NumberOfCells", "NumberOfConnectivityIds"):
+                series.append_root(f, f"{root}/{topology}/{count}", _int64(0))
+            series.append(f, f"{root}/{topology}/Connectivity", _int64([]), 0, 0)
+            series.append_root(f, f"{root}/{topology}/Offsets", _int64(0))
+        for name, values in data.items():
+            series.append(f, f"{root}/PointData/{name}", values, start, total)
+            series.append_root(f, f"{root}/Steps/PointDataOffsets/{name}", _int64(before))
+        steps = f"{root}/Steps"
+        series.append_root(f, f"{steps}/PartOffsets", _int64(len(series.times)))
+        series.append_root(f, f"{steps}/NumberOfParts", _int64(1))
+        series.append_root(f, f"{steps}/PointOffsets", _int64(before))
+        cells_before = _int64([[before, 0, 0, 0]])  # vertices, lines, polygons, strips
+        series.append_root(f, f"{steps}/CellOffsets", cells_before)
+        series.append_root(f, f"{steps}/ConnectivityIdOffsets", cells_before)
+        series.finish_step(f, t)
+
+
+_TOPOLOGIES = ("Vertices", "Lines", "Polygons", "Strips")
+_VTK_TETRA = 10
+
+
+def _is_dg0(V: dolfinx.fem.FunctionSpace) -> bool:
+    element = V.element.basix_element
+    return element.discontinuous and element.degree == 0
+
+
+class _ChildMesh:
+    """The mesh of the 8 linear children of each parent, its nodes those of P1-iso-P2.
+
+    Rows are the owned iso nodes of each rank in rank order (the global numbering of the iso
+    space's index map) and the children of the owned parents, 8 per parent in order.
+    """
+
+    def __init__(self, msh: dolfinx.mesh.Mesh):
+        self.msh = msh
+        element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1)
+        self.S = dolfinx.fem.functionspace(msh, element)
+        imap = self.S.dofmap.index_map
+        self.num_nodes = imap.size_local
+        self.node_start = imap.local_range[0]
+        self.num_global_nodes = imap.size_global
+        self.num_parents = msh.topology.index_map(msh.topology.dim).size_local
+        nodes = self.S.dofmap.list[: self.num_parents][:, CHILD_NODES].reshape(-1, 4)
+        self.connectivity = imap.local_to_global(nodes.ravel().astype(np.int32))
+        self._iso: dict[tuple[int, ...], dolfinx.fem.Function] = {}
+        self._maps: dict[int, tuple[dolfinx.fem.FunctionSpace, np.ndarray]] = {}
+
+    def points(self) -> np.ndarray:
+        """The owned nodes, ``shape=(num_nodes, 3)``."""
+        return self.S.tabulate_dof_coordinates()[: self.num_nodes]
+
+    def _node_map(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
+        """The (block) dof of ``V`` at each owned node (both spaces nodal at the iso nodes)."""
+        cached = self._maps.get(id(V))
+        if cached is None or cached[0] is not V:
+            imap = self.S.dofmap.index_map
+            dof = np.empty(imap.size_local + imap.num_ghosts, dtype=np.int32)
+            dof[self.S.dofmap.list] = V.dofmap.list
+            cached = self._maps[id(V)] = (V, dof[: self.num_nodes])
+        return cached[1]
+
+    def node_values(self, u: dolfinx.fem.Function) -> np.ndarray:
+        """A continuous ``u`` at the owned nodes (interpolated into iso first if it is not)."""
+        V = u.function_space
+        shape = tuple(V.value_shape)
+        if V.element.basix_element.family != basix.ElementFamily.iso:
+            if shape not in self._iso:
+                element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1, shape=shape)
+                self._iso[shape] = dolfinx.fem.Function(
+                    dolfinx.fem.functionspace(self.msh, element)
+                )
+            w = self._iso[shape]
+            w.interpolate(u)
+            u, V = w, w.function_space
+        u.x.scatter_forward()
+        values = u.x.array.real.reshape(-1, V.dofmap.bs)[self._node_map(V)]
+        return values.reshape(-1, *shape)
+
+    def child_values(self, u: dolfinx.fem.Function) -> np.ndarray:
+        """A DG0 ``u`` on each child of the owned parents (the parent's value, 8 times)."""
+        V = u.function_space
+        u.x.scatter_forward()
+        values = u.x.array.real.reshape(-1, V.dofmap.bs)[V.dofmap.list[: self.num_parents, 0]]
+        return np.repeat(values.reshape(-1, *V.value_shape), 8, axis=0)
+
+
+class MeshVTKHDFWriter(_SeriesWriter):
+    """Fields on the mesh of children as a VTKHDF UnstructuredGrid time series.
+
+    The grid is the one of the XDMF :class:`~fenicsx_mpm.io.MeshWriter`: the 8 linear
+    children (VTK tetrahedra) of every parent, whose nodes are the nodes of P1-iso-P2. So a
+    function in a P1-iso-P2 space is written exactly, another continuous function (P1, P2)
+    is interpolated into the iso space of its value shape first (exact for P1), and a DG0
+    function is written as cell data, its parent's value on each of the 8 children. The
+    topology is written once; the node positions once, or at every step with ``moving``.
+
+    Args:
+        filename: The ``.vtkhdf`` file.
+        msh: The parent mesh (tetrahedral); collective over ``msh.comm``.
+        moving: Write the node positions at every step (the rotating vane mesh, a mesh
+            that follows the body); otherwise once.
+
+    Raises:
+        ValueError: If the mesh is not tetrahedral or the file name does not end in
+            ``.vtkhdf``.
+    """
+
+    def __init__(self, filename: str | Path, msh: dolfinx.mesh.Mesh, *, moving: bool = False):
+        if msh.topology.cell_type != dolfinx.mesh.CellType.tetrahedron:
+            raise ValueError("MeshVTKHDFWriter: the mesh must be tetrahedral")
+        self.msh = msh
+        self.moving = moving
+        self._series = _Series(msh.comm, filename, "MeshVTKHDFWriter", "UnstructuredGrid")
+        self._grid = _ChildMesh(msh)
+
+    def write(
+        self,
+        t: float,
+        functions: Iterable[dolfinx.fem.Function],
+        *,
+        displacement: dolfinx.fem.Function | None = None,
+    ) -> None:
+        """Append the functions at time ``t`` (collective).
+
+        Args:
+            t: Time (or load factor) of the step; must increase from step to step.
+            functions: Functions on the writer's mesh, each with a distinct ``name``; the
+                same names at every step.
+            displacement: With ``moving=True``, a vector function moving the nodes from
+                the mesh's geometry to their position at this step (e.g. the problem's grid
+                displacement ``prob.forms.Ug``: the analysis never moves DOLFINx's geometry).
+
+        Raises:
+            ValueError: If ``t`` does not increase, a function lives on another mesh, two
+                functions share a name, the functions differ from those of the first step,
+                or a displacement is given without ``moving=True``.
+            RuntimeError: After :meth:`close`.
+        """
+        series = self._series
+        series.check_open()
+        series.check_time(t)
+        if displacement is not None and not self.moving:
+            raise ValueError("MeshVTKHDFWriter: a displacement needs moving=True")
+        functions = list(functions)
+        names = [u.name for u in functions]
+        if len(set(names)) != len(names):
+            raise ValueError(f"MeshVTKHDFWriter: function names must differ, got {names}")
+        grid = self._grid
+        fields: dict[str, tuple[str, np.ndarray]] = {}
+        for u in functions:
+            if u.function_space.mesh is not self.msh:
+                raise ValueError(f"MeshVTKHDFWriter: function {u.name!r} is on another mesh")
+            if _is_dg0(u.function_space):
+                fields[u.name] = ("Cell", grid.child_values(u))
+            else:
+                fields[u.name] = ("Point", grid.node_values(u))
+        data = series.agree(fields)
+        comm = series.comm
+        start, total = grid.node_start, grid.num_global_nodes
+        cells = 8 * grid.num_parents
+        cell_start = comm.exscan(cells) or 0
+        total_cells = comm.allreduce(cells)
+
+        first = not series.times
+        f = series.open()
+        root = "/VTKHDF"
+        if first:
+            for group in (
+                "PointData",
+                "CellData",
+                "Steps/PointDataOffsets",
+                "Steps/CellDataOffsets",
+            ):
+                f.group(f"{root}/{group}")
+            series.append_root(f, f"{root}/NumberOfPoints", _int64(total))
+            series.append_root(f, f"{root}/NumberOfCells", _int64(total_cells))
+            series.append_root(f, f"{root}/NumberOfConnectivityIds", _int64(4 * total_cells))
+            types = np.full(cells, _VTK_TETRA, dtype=np.uint8)
+            series.append(f, f"{root}/Types", types, cell_start, total_cells)
+            series.append(
+                f, f"{root}/Connectivity", grid.connectivity, 4 * cell_start, 4 * total_cells
+            )
+            lead = 1 if comm.rank == 0 else 0  # rank 0 also writes the leading 0
+            offsets = _int64(4 * np.arange(cell_start + 1 - lead, cell_start + cells + 1))
+            series.append(f, f"{root}/Offsets", offsets, cell_start + 1 - lead, total_cells + 1)
+        points_before = series.rows.get(f"{root}/Points", 0)
+        if first or self.moving:
+            x = grid.points()
+            if displacement is not None:
+                x = x + grid.node_values(displacement)
+            series.append(f, f"{root}/Points", x, start, total)
+        else:
+            points_before = 0
+        for name, values in data.items():
+            center = series.signature[name][0]
+            own_start, own_total = (
+                (start, total) if center == "Point" else (cell_start, total_cells)
+            )
+            before = series.rows.get(f"{root}/{center}Data/{name}", 0)
+            series.append(f, f"{root}/{center}Data/{name}", values, own_start, own_total)
+            series.append_root(f, f"{root}/Steps/{center}DataOffsets/{name}", _int64(before))
+        steps = f"{root}/Steps"
+        # The topology (and without motion the points) of step 0 serve every step.
+        series.append_root(f, f"{steps}/PartOffsets", _int64(0))
+        series.append_root(f, f"{steps}/NumberOfParts", _int64(1))
+        series.append_root(f, f"{steps}/PointOffsets", _int64(points_before))
+        series.append_root(f, f"{steps}/CellOffsets", _int64(0))
+        series.append_root(f, f"{steps}/ConnectivityIdOffsets", _int64(0))
+        series.finish_step(f, t)
