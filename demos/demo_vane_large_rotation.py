@@ -167,7 +167,7 @@ def analysis(formulation: str) -> dict:
     writer = None
     if not args.no_xdmf:
         files = (args.out / f"{kind}_{formulation}.xdmf" for kind in ("mesh", "particles"))
-        writer = vane.VaneWriter(*files, msh, particles, vtkhdf=True)
+        writer = vane.VaneWriter(*files, msh, particles, vtkhdf=True)  # and .vtkhdf
         writer.write(prob)
     pending = list(snapshots)
     for step, dtheta in enumerate(increments, start=1):

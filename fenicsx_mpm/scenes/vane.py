@@ -29,6 +29,7 @@ from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import VANE_TAGS
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.projection import project_dg0, project_p1
+from fenicsx_mpm.vtkhdf import MeshVTKHDFWriter, ParticleVTKHDFWriter
 
 R_V = 0.05
 """Vane radius (m), the unit of the committed vane meshes."""
@@ -207,28 +208,41 @@ def failure_radius(profile: np.ndarray, edges: np.ndarray = PROFILE_EDGES) -> fl
 
 
 class VaneWriter:
-    """XDMF series of a vane run: the mesh in its turned position and the particles.
+    """XDMF (and VTKHDF) series of a vane run: the mesh in its turned position and the particles.
 
     The mesh file holds the grid displacement and, projected from the particles, the
-    displacement ``u`` (P1), ``eps_p``, ``von_mises`` and ``sigma_rtheta`` (DG0); the
-    particle file holds the particle fields with ``u`` and ``sigma_rtheta``.
+    displacement ``u`` (P1), ``eps_p``, ``von_mises`` and ``sigma_rtheta`` (DG0), its nodes
+    moved by the grid displacement (the mesh turned with the blade); the particle file holds
+    the particle fields with ``u`` and ``sigma_rtheta``. With ``vtkhdf`` the same series are
+    also written as ``.vtkhdf`` files beside them (:mod:`fenicsx_mpm.vtkhdf`, read by
+    ParaView's own VTKHDF reader).
 
     Args:
         mesh_file: The mesh series (``.xdmf``).
         particle_file: The particle series (``.xdmf``).
         msh: The vane mesh.
         particles: The particles in their initial positions (``u`` is measured from them).
+        vtkhdf: Also write ``<name>.vtkhdf`` beside each ``.xdmf`` file.
     """
 
-    def __init__(self, mesh_file: Path, particle_file: Path, msh, particles: ParticleSet):
+    def __init__(
+        self, mesh_file: Path, particle_file: Path, msh, particles: ParticleSet, *, vtkhdf=False
+    ):
         comm = msh.comm
         self.msh = msh
         self.X0 = np.empty((comm.allreduce(len(particles)), 3))  # by global id
         self.X0[np.concatenate(comm.allgather(particles.gid))] = np.concatenate(
             comm.allgather(particles.x)
         )
-        self.mesh = MeshWriter(mesh_file, msh, moving=True)
-        self.particles = ParticleWriter(comm, particle_file)
+        self.meshes = [MeshWriter(mesh_file, msh, moving=True)]
+        self.clouds = [ParticleWriter(comm, particle_file)]
+        if vtkhdf:
+            self.meshes.append(
+                MeshVTKHDFWriter(Path(mesh_file).with_suffix(".vtkhdf"), msh, moving=True)
+            )
+            self.clouds.append(
+                ParticleVTKHDFWriter(comm, Path(particle_file).with_suffix(".vtkhdf"))
+            )
         self.grid_u = None
 
     def write(self, prob) -> None:
@@ -245,8 +259,10 @@ class VaneWriter:
             project_dg0(msh, p, von_mises(p), name="von_mises"),
             project_dg0(msh, p, s_rt, name="sigma_rtheta"),
         ]
-        self.mesh.write(prob.motion.angle, fields)
-        self.particles.write(prob.motion.angle, p, extra={"u": u_p, "sigma_rtheta": s_rt})
+        for writer in self.meshes:
+            writer.write(prob.motion.angle, fields, displacement=self.grid_u)
+        for writer in self.clouds:
+            writer.write(prob.motion.angle, p, extra={"u": u_p, "sigma_rtheta": s_rt})
 
 
 def cell_values(msh: dolfinx.mesh.Mesh, p: ParticleSet, values: np.ndarray) -> np.ndarray:
