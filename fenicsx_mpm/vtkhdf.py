@@ -28,7 +28,8 @@ closed after every step, so a run that stops keeps every step already written.
 
 import ctypes
 import ctypes.util
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Self
 
@@ -74,17 +75,19 @@ _NATIVE = {
 
 
 def _loaded_hdf5_path() -> str | None:
-    """The HDF5 library already mapped into this process (by DOLFINx), if one is."""
+    """The HDF5 library mapped into this process, preferring the one beside libdolfinx."""
     try:
         with open("/proc/self/maps") as maps:
-            for line in maps:
-                path = line.rsplit(maxsplit=1)[-1]
-                name = Path(path).name
-                if name.startswith("libhdf5.so") or name.startswith("libhdf5-"):
-                    return path
+            paths = {line.rsplit(maxsplit=1)[-1] for line in maps if "/" in line}
     except OSError:
-        pass
-    return None
+        return None
+    names = {Path(p).name: Path(p) for p in paths}
+    found = sorted(p for n, p in names.items() if n.startswith(("libhdf5.so", "libhdf5-")))
+    dolfinx_dirs = {p.parent for n, p in names.items() if n.startswith("libdolfinx")}
+    for path in found:
+        if path.parent in dolfinx_dirs:
+            return str(path)
+    return str(found[0]) if found else None
 
 
 class _HDF5:
@@ -360,10 +363,12 @@ class _Series:
         self.rows: dict[str, int] = {}
         self.times: list[float] = []
         self.signature: dict[str, tuple[str, np.dtype, tuple[int, ...]]] | None = None
-        self.closed = False
+        self.closed = self.failed = False
         check_writable_folder(comm, path.parent, f"{name}: the output folder")
 
     def check_open(self) -> None:
+        if self.failed:
+            raise RuntimeError(f"{self.name}: an earlier write failed ({self.path})")
         if self.closed:
             raise RuntimeError(f"{self.name}: write after close ({self.path})")
 
@@ -437,7 +442,7 @@ class _Series:
             out[name] = values.reshape(rows, int(np.prod(shape))) if len(shape) > 1 else values
         return out
 
-    def open(self) -> _File:
+    def _open(self) -> _File:
         """Open the file (created, with the /VTKHDF group and its attributes, at step 0)."""
         if self.times:
             return _File(self.comm, self.path, "a")
@@ -448,6 +453,26 @@ class _Series:
         f.attribute("/VTKHDF", "Version", _VERSION)
         f.attribute("/VTKHDF", "Type", self.kind)
         return f
+
+    @contextmanager
+    def step(self, t: float) -> Iterator[_File]:
+        """The open file to append the step at time ``t``; then its time and the step count.
+
+        The file is closed in any case. A step that fails half-written ends the series
+        (later writes raise): its datasets would no longer agree with each other.
+        """
+        f = self._open()
+        try:
+            yield f
+            self.append_root(f, "/VTKHDF/Steps/Values", np.float64(t))
+            nsteps = np.array([len(self.times) + 1], dtype=np.int32)
+            f.attribute("/VTKHDF/Steps", "NSteps", nsteps)
+        except BaseException:
+            self.closed = self.failed = True
+            raise
+        finally:
+            f.close()
+        self.times.append(float(t))
 
     def append(
         self,
@@ -484,13 +509,6 @@ class _Series:
         local = values if self.comm.rank == 0 else values[:0]
         self.append(f, name, local, 0, values.shape[0], step=True)
 
-    def finish_step(self, f: _File, t: float) -> None:
-        """Record time ``t`` and the step count, then close the file."""
-        self.append_root(f, "/VTKHDF/Steps/Values", np.float64(t))
-        f.attribute("/VTKHDF/Steps", "NSteps", np.array([len(self.times) + 1], dtype=np.int32))
-        f.close()
-        self.times.append(float(t))
-
 
 class _SeriesWriter:
     """File name, times, closing and context management shared by the writers."""
@@ -516,6 +534,13 @@ class _SeriesWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _raise_on_any_rank(comm: MPI.Comm, error: str | None) -> None:
+    """Raise the first rank's ``error`` on every rank, so that no rank waits for the others."""
+    errors = [e for e in comm.allgather(error) if e is not None]
+    if errors:
+        raise ValueError(errors[0])
 
 
 def _int64(values) -> np.ndarray:
@@ -587,63 +612,64 @@ class ParticleVTKHDFWriter(_SeriesWriter):
         fields: dict[str, tuple[str, np.ndarray]] = {}
         for name in self.fields:
             fields[name] = ("Point", np.asarray(PARTICLE_FIELDS[name](particles)))
+        error = None
         for name, value in (extra or {}).items():
             value = np.asarray(value)
             if name in fields:
-                raise ValueError(f"ParticleVTKHDFWriter: extra field {name!r} clashes with a field")
-            if value.shape[:1] != (n,):
-                raise ValueError(
+                error = f"ParticleVTKHDFWriter: extra field {name!r} clashes with a field"
+            elif value.shape[:1] != (n,):
+                error = (
                     f"ParticleVTKHDFWriter: extra field {name!r} has shape {value.shape}, "
                     f"expected ({n}, ...)"
                 )
             fields[name] = ("Point", value)
+        _raise_on_any_rank(series.comm, error)
         data = series.agree(fields)
         comm = series.comm
         counts = comm.allgather(n)
         start, total = sum(counts[: comm.rank]), sum(counts)
         x = np.asarray(particles.x, dtype=np.float64)
 
-        f = series.open()
-        root = "/VTKHDF"
-        if not series.times:
-            for group in ("PointData", "Steps/PointDataOffsets", *_TOPOLOGIES):
-                f.group(f"{root}/{group}")
-        before = series.rows.get(f"{root}/Points", 0)  # points of the earlier steps
-        series.append_root(f, f"{root}/NumberOfPoints", _int64(total))
-        series.append(f, f"{root}/Points", x, start, total)
-        # One vertex cell per particle: connectivity 0..N-1 within the step, offsets 0..N.
-        vertices = f"{root}/Vertices"
-        series.append_root(f, f"{vertices}/NumberOfCells", _int64(total))
-        series.append_root(f, f"{vertices}/NumberOfConnectivityIds", _int64(total))
-        series.append(
-            f, f"{vertices}/Connectivity", _int64(np.arange(start, start + n)), start, total
-        )
-        # vtkHDFReader finds a step's offsets after N + 1 entries of each earlier step with
-        # particles and none of an empty step (it counts the earlier parts whose cells come
-        # before the step's first cell). So an empty step owns no entry: it reads the single
-        # 0 at the next position, which the next step with particles overwrites with its own
-        # leading 0.
-        at = self._offsets_end
-        first = 0 if comm.rank == 0 else start + 1
-        offsets = _int64(np.arange(first, start + n + 1))
-        series.append(f, f"{vertices}/Offsets", offsets, first, total + 1, at=at)
-        self._offsets_end = at + total + 1 if total else at
-        for topology in _TOPOLOGIES[1:]:
-            for count in ("NumberOfCells", "NumberOfConnectivityIds"):
-                series.append_root(f, f"{root}/{topology}/{count}", _int64(0))
-            series.append(f, f"{root}/{topology}/Connectivity", _int64([]), 0, 0)
-            series.append_root(f, f"{root}/{topology}/Offsets", _int64(0))
-        for name, values in data.items():
-            series.append(f, f"{root}/PointData/{name}", values, start, total)
-            series.append_root(f, f"{root}/Steps/PointDataOffsets/{name}", _int64(before))
-        steps = f"{root}/Steps"
-        series.append_root(f, f"{steps}/PartOffsets", _int64(len(series.times)))
-        series.append_root(f, f"{steps}/NumberOfParts", _int64(1))
-        series.append_root(f, f"{steps}/PointOffsets", _int64(before))
-        cells_before = _int64([[before, 0, 0, 0]])  # vertices, lines, polygons, strips
-        series.append_root(f, f"{steps}/CellOffsets", cells_before)
-        series.append_root(f, f"{steps}/ConnectivityIdOffsets", cells_before)
-        series.finish_step(f, t)
+        with series.step(t) as f:
+            root = "/VTKHDF"
+            if not series.times:
+                for group in ("PointData", "Steps/PointDataOffsets", *_TOPOLOGIES):
+                    f.group(f"{root}/{group}")
+            before = series.rows.get(f"{root}/Points", 0)  # points of the earlier steps
+            series.append_root(f, f"{root}/NumberOfPoints", _int64(total))
+            series.append(f, f"{root}/Points", x, start, total)
+            # One vertex cell per particle: connectivity 0..N-1 within the step, offsets 0..N.
+            vertices = f"{root}/Vertices"
+            series.append_root(f, f"{vertices}/NumberOfCells", _int64(total))
+            series.append_root(f, f"{vertices}/NumberOfConnectivityIds", _int64(total))
+            series.append(
+                f, f"{vertices}/Connectivity", _int64(np.arange(start, start + n)), start, total
+            )
+            # vtkHDFReader finds a step's offsets after N + 1 entries of each earlier step with
+            # particles and none of an empty step (it counts the earlier parts whose cells come
+            # before the step's first cell). So an empty step owns no entry: it reads the single
+            # 0 at the next position, which the next step with particles overwrites with its own
+            # leading 0.
+            at = self._offsets_end
+            first = 0 if comm.rank == 0 else start + 1
+            offsets = _int64(np.arange(first, start + n + 1))
+            series.append(f, f"{vertices}/Offsets", offsets, first, total + 1, at=at)
+            self._offsets_end = at + total + 1 if total else at
+            for topology in _TOPOLOGIES[1:]:
+                for count in ("NumberOfCells", "NumberOfConnectivityIds"):
+                    series.append_root(f, f"{root}/{topology}/{count}", _int64(0))
+                series.append(f, f"{root}/{topology}/Connectivity", _int64([]), 0, 0)
+                series.append_root(f, f"{root}/{topology}/Offsets", _int64(0))
+            for name, values in data.items():
+                series.append(f, f"{root}/PointData/{name}", values, start, total)
+                series.append_root(f, f"{root}/Steps/PointDataOffsets/{name}", _int64(before))
+            steps = f"{root}/Steps"
+            series.append_root(f, f"{steps}/PartOffsets", _int64(len(series.times)))
+            series.append_root(f, f"{steps}/NumberOfParts", _int64(1))
+            series.append_root(f, f"{steps}/PointOffsets", _int64(before))
+            cells_before = _int64([[before, 0, 0, 0]])  # vertices, lines, polygons, strips
+            series.append_root(f, f"{steps}/CellOffsets", cells_before)
+            series.append_root(f, f"{steps}/ConnectivityIdOffsets", cells_before)
 
 
 _TOPOLOGIES = ("Vertices", "Lines", "Polygons", "Strips")
@@ -793,48 +819,47 @@ class MeshVTKHDFWriter(_SeriesWriter):
         total_cells = comm.allreduce(cells)
 
         first = not series.times
-        f = series.open()
-        root = "/VTKHDF"
-        if first:
-            for group in (
-                "PointData",
-                "CellData",
-                "Steps/PointDataOffsets",
-                "Steps/CellDataOffsets",
-            ):
-                f.group(f"{root}/{group}")
-            series.append_root(f, f"{root}/NumberOfPoints", _int64(total))
-            series.append_root(f, f"{root}/NumberOfCells", _int64(total_cells))
-            series.append_root(f, f"{root}/NumberOfConnectivityIds", _int64(4 * total_cells))
-            types = np.full(cells, _VTK_TETRA, dtype=np.uint8)
-            series.append(f, f"{root}/Types", types, cell_start, total_cells)
-            series.append(
-                f, f"{root}/Connectivity", grid.connectivity, 4 * cell_start, 4 * total_cells
-            )
-            lead = 1 if comm.rank == 0 else 0  # rank 0 also writes the leading 0
-            offsets = _int64(4 * np.arange(cell_start + 1 - lead, cell_start + cells + 1))
-            series.append(f, f"{root}/Offsets", offsets, cell_start + 1 - lead, total_cells + 1)
-        points_before = series.rows.get(f"{root}/Points", 0)
-        if first or self.moving:
-            x = grid.points()
-            if displacement is not None:
-                x = x + grid.node_values(displacement)
-            series.append(f, f"{root}/Points", x, start, total)
-        else:
-            points_before = 0
-        for name, values in data.items():
-            center = series.signature[name][0]
-            own_start, own_total = (
-                (start, total) if center == "Point" else (cell_start, total_cells)
-            )
-            before = series.rows.get(f"{root}/{center}Data/{name}", 0)
-            series.append(f, f"{root}/{center}Data/{name}", values, own_start, own_total)
-            series.append_root(f, f"{root}/Steps/{center}DataOffsets/{name}", _int64(before))
-        steps = f"{root}/Steps"
-        # The topology (and without motion the points) of step 0 serve every step.
-        series.append_root(f, f"{steps}/PartOffsets", _int64(0))
-        series.append_root(f, f"{steps}/NumberOfParts", _int64(1))
-        series.append_root(f, f"{steps}/PointOffsets", _int64(points_before))
-        series.append_root(f, f"{steps}/CellOffsets", _int64(0))
-        series.append_root(f, f"{steps}/ConnectivityIdOffsets", _int64(0))
-        series.finish_step(f, t)
+        with series.step(t) as f:
+            root = "/VTKHDF"
+            if first:
+                for group in (
+                    "PointData",
+                    "CellData",
+                    "Steps/PointDataOffsets",
+                    "Steps/CellDataOffsets",
+                ):
+                    f.group(f"{root}/{group}")
+                series.append_root(f, f"{root}/NumberOfPoints", _int64(total))
+                series.append_root(f, f"{root}/NumberOfCells", _int64(total_cells))
+                series.append_root(f, f"{root}/NumberOfConnectivityIds", _int64(4 * total_cells))
+                types = np.full(cells, _VTK_TETRA, dtype=np.uint8)
+                series.append(f, f"{root}/Types", types, cell_start, total_cells)
+                series.append(
+                    f, f"{root}/Connectivity", grid.connectivity, 4 * cell_start, 4 * total_cells
+                )
+                lead = 1 if comm.rank == 0 else 0  # rank 0 also writes the leading 0
+                offsets = _int64(4 * np.arange(cell_start + 1 - lead, cell_start + cells + 1))
+                series.append(f, f"{root}/Offsets", offsets, cell_start + 1 - lead, total_cells + 1)
+            points_before = series.rows.get(f"{root}/Points", 0)
+            if first or self.moving:
+                x = grid.points()
+                if displacement is not None:
+                    x = x + grid.node_values(displacement)
+                series.append(f, f"{root}/Points", x, start, total)
+            else:
+                points_before = 0
+            for name, values in data.items():
+                center = series.signature[name][0]
+                own_start, own_total = (
+                    (start, total) if center == "Point" else (cell_start, total_cells)
+                )
+                before = series.rows.get(f"{root}/{center}Data/{name}", 0)
+                series.append(f, f"{root}/{center}Data/{name}", values, own_start, own_total)
+                series.append_root(f, f"{root}/Steps/{center}DataOffsets/{name}", _int64(before))
+            steps = f"{root}/Steps"
+            # The topology (and without motion the points) of step 0 serve every step.
+            series.append_root(f, f"{steps}/PartOffsets", _int64(0))
+            series.append_root(f, f"{steps}/NumberOfParts", _int64(1))
+            series.append_root(f, f"{steps}/PointOffsets", _int64(points_before))
+            series.append_root(f, f"{steps}/CellOffsets", _int64(0))
+            series.append_root(f, f"{steps}/ConnectivityIdOffsets", _int64(0))

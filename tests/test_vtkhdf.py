@@ -1,5 +1,7 @@
 """VTKHDF output read back with VTK's vtkHDFReader (ParaView's reader) and pyvista."""
 
+from pathlib import Path
+
 from mpi4py import MPI
 
 import numpy as np
@@ -292,6 +294,10 @@ def test_bad_input(all_particles, box, mpi_tmp_path):
         writer.write(1.0, p)
     with pytest.raises(ValueError, match=r"extra field 'w' has shape \(2,\)"):
         writer.write(2.0, p, extra={"w": np.zeros(2)})
+    # Only the last rank's field is wrong: every rank raises (none waits in a collective).
+    wrong = np.zeros(len(p) + (COMM.rank == COMM.size - 1))
+    with pytest.raises(ValueError, match="extra field 'w' has shape"):
+        writer.write(2.0, p, extra={"w": wrong})
     with pytest.raises(ValueError, match="extra field 'J' clashes"):
         writer.write(2.0, p, extra={"J": np.zeros(len(p))})
     with pytest.raises(ValueError, match="differ from those of the first step"):
@@ -321,3 +327,17 @@ def test_bad_input(all_particles, box, mpi_tmp_path):
     quads = dolfinx.mesh.create_unit_cube(COMM, 1, 1, 1, dolfinx.mesh.CellType.hexahedron)
     with pytest.raises(ValueError, match="must be tetrahedral"):
         MeshVTKHDFWriter(mpi_tmp_path / "q.vtkhdf", quads)
+
+
+def test_one_hdf5_library(all_particles, mpi_tmp_path):
+    """The writers use the HDF5 DOLFINx loaded: no second HDF5 (VTK's own is renamed)."""
+    maps = Path("/proc/self/maps")
+    if not maps.exists():
+        pytest.skip("needs /proc/self/maps")
+    with ParticleVTKHDFWriter(COMM, mpi_tmp_path / "one.vtkhdf", fields=["gid"]) as writer:
+        writer.write(0.0, subsets(all_particles, 0))
+    libraries = {
+        Path(line.split()[-1]).name for line in maps.read_text().splitlines() if "/" in line
+    }
+    hdf5 = sorted(n for n in libraries if n.startswith(("libhdf5.so", "libhdf5-")))
+    assert len(hdf5) == 1, hdf5
