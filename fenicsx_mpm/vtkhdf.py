@@ -31,7 +31,6 @@ import ctypes.util
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Self
 
 from mpi4py import MPI
 
@@ -44,6 +43,7 @@ import dolfinx.fem
 import dolfinx.mesh
 
 from fenicsx_mpm.io import DEFAULT_PARTICLE_FIELDS, PARTICLE_FIELDS, check_writable_folder
+from fenicsx_mpm.io import _SeriesWriter as _XDMFSeriesWriter
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import CHILD_NODES
 
@@ -442,18 +442,6 @@ class _Series:
             out[name] = values.reshape(rows, int(np.prod(shape))) if len(shape) > 1 else values
         return out
 
-    def _open(self) -> _File:
-        """Open the file (created, with the /VTKHDF group and its attributes, at step 0)."""
-        if self.times:
-            return _File(self.comm, self.path, "a")
-        f = _File(self.comm, self.path, "w")
-        self.rows = {}
-        for group in ("/VTKHDF", "/VTKHDF/Steps"):
-            f.group(group)
-        f.attribute("/VTKHDF", "Version", _VERSION)
-        f.attribute("/VTKHDF", "Type", self.kind)
-        return f
-
     @contextmanager
     def step(self, t: float) -> Iterator[_File]:
         """The open file to append the step at time ``t``; then its time and the step count.
@@ -461,8 +449,15 @@ class _Series:
         The file is closed in any case. A step that fails half-written ends the series
         (later writes raise): its datasets would no longer agree with each other.
         """
-        f = self._open()
+        first = not self.times
+        f = _File(self.comm, self.path, "w" if first else "a")
         try:
+            if first:  # the /VTKHDF group and its attributes
+                self.rows = {}
+                for group in ("/VTKHDF", "/VTKHDF/Steps"):
+                    f.group(group)
+                f.attribute("/VTKHDF", "Version", _VERSION)
+                f.attribute("/VTKHDF", "Type", self.kind)
             yield f
             self.append_root(f, "/VTKHDF/Steps/Values", np.float64(t))
             nsteps = np.array([len(self.times) + 1], dtype=np.int32)
@@ -510,30 +505,15 @@ class _Series:
         self.append(f, name, local, 0, values.shape[0], step=True)
 
 
-class _SeriesWriter:
-    """File name, times, closing and context management shared by the writers."""
+class _SeriesWriter(_XDMFSeriesWriter):
+    """Times, closing and context management as for the XDMF writers; the file is VTKHDF."""
 
-    _series: _Series
+    _series: _Series  # type: ignore[assignment]
 
     @property
     def filename(self) -> Path:
         """The ``.vtkhdf`` file."""
         return self._series.path
-
-    @property
-    def times(self) -> list[float]:
-        """The times written so far."""
-        return list(self._series.times)
-
-    def close(self) -> None:
-        """Finish the series (the file is already complete after each write)."""
-        self._series.closed = True
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def _raise_on_any_rank(comm: MPI.Comm, error: str | None) -> None:
@@ -565,7 +545,9 @@ class ParticleVTKHDFWriter(_SeriesWriter):
         Fields keep their type: integer fields (``material``, ``gid``, ...) are stored as
         int32 or int64 as they come, tensors (``tau``, ``F``) as 9 components in row-major
         order. Every step must write the same fields. A step where no rank has a particle is
-        written with no points.
+        written with no points. The vtkHDFReader of VTK 9.4 and later reads it and the
+        steps after it; the one of VTK 9.3 would misplace the vertex offsets of the steps
+        after an empty one (a series without empty steps reads the same in both).
 
     Example:
         >>> with ParticleVTKHDFWriter(MPI.COMM_WORLD, "out/particles.vtkhdf") as writer:
