@@ -119,13 +119,21 @@ def expected_particles(all_particles, step):
 
 def test_particle_round_trip(all_particles, mpi_tmp_path):
     path = mpi_tmp_path / "particles.vtkhdf"
+    expected = [expected_particles(all_particles, step) for step in range(len(TIMES))]
     with ParticleVTKHDFWriter(COMM, path) as writer:
         for step, t in enumerate(TIMES):
             p = subsets(all_particles, step)
             known_state(p, t)
             writer.write(t, p, extra={"velocity": np.c_[p.gid, -p.gid, 0 * p.gid].astype(float)})
+            if COMM.rank == 0:  # complete after every step: readable while the run goes on
+                reader, times = open_reader(path)
+                assert reader.GetNumberOfSteps() == step + 1
+                # A file of one step reads as a data set without time.
+                assert times == (TIMES[: step + 1] if step else [])
+                if step == 0:
+                    reader.Update()
+                    assert reader.GetOutput().GetNumberOfPoints() == len(expected[0])
     assert writer.times == TIMES
-    expected = [expected_particles(all_particles, step) for step in range(len(TIMES))]
     if COMM.rank != 0:
         return
     reader, times = open_reader(path)
