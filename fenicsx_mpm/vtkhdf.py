@@ -16,14 +16,15 @@ may move.
 
 Which HDF5: the files are written with the HDF5 library that DOLFINx already loaded (its
 parallel build, through :mod:`ctypes`), so no second HDF5 enters the process (an h5py
-wheel brings its own, and two HDF5 libraries in one process have crashed); every rank
+wheel brings its own, and two HDF5 libraries in one process can crash); every rank
 writes its own rows with collective MPI-IO, nothing is gathered. VTK's reader uses VTK's
 own HDF5, whose symbols are renamed (``vtkhdf5_H5...``) and so coexist with it.
 ``dolfinx.io.vtkhdf`` does not serve here: it writes one scalar point field named ``u`` at
 the geometry nodes of a fixed mesh.
 
 Each step is one *part* of the file, with the rows of all ranks in rank order; the file is
-closed after every step, so a run that stops keeps every step already written.
+closed after every step, so a run that stops keeps every step already written (a file of
+one step reads as a data set without time).
 """
 
 import ctypes
