@@ -32,19 +32,22 @@
 # band, particles crossed per step); `section_<F|Fbar>.png` (particles of the mid-height
 # slab coloured by eps_p at the `--snapshots` rotations); `mesh_*.xdmf`, `particles_*.xdmf`
 # and the same as `mesh_*.vtkhdf`, `particles_*.vtkhdf` (ParaView's own VTKHDF reader),
-# every `--write-every` steps. summary.json keys, `{F|Fbar: ...}` where marked †:
+# every `--write-every` steps; `checkpoint_<F|Fbar>/` with `--checkpoint-every K` (`--restart
+# OUT` continues a run, e.g. to a larger `--target`: the steps of a shorter run are those of
+# a longer one). summary.json and the plots are rewritten every `--report-every` steps, so a
+# long run keeps what it computed. Keys, `{F|Fbar: ...}` where marked †:
 # `rotation` (rad after each step, from 0), `torque`† (N m, from 0),
 # `torque_limit_analytical`, `c_u`, `torque_ratio`† (T / T_lim per step), `plateau`†
 # (`from_rotation`, `min`, `max` of T / T_lim from `--plateau-from` to the end, `within_5pct`),
 # `particles_crossed`† (particles that changed cell, per step), `particles_crossed_total`†
 # (cumulative), `lost_particles`† (lost so far, per step; must stay 0), `empty_children`†
 # (soil children without a particle, per step), `volume_change`† and `mass_change`†
-# (relative change of
-# the total particle volume and mass, per step), `newton_solves`† and `step_time`† (per
-# step), `cuts`†, `run_time`†, `pictures`†, `particles`†, `failed`†, `error`, and the
-# parameters (`mesh`, `parents`, `rule`, `integration`, `solver`, `ranks`, `target`,
-# `dtheta`, `dtheta_max`, `growth`, `steps`). A failed run exits with status 1 and one line
-# on stderr, and still writes summary.json with the steps that converged.
+# (relative change of the total particle volume and mass, per step), `newton_solves`† and
+# `step_time`† (per step), `cuts`†, `run_time`†, `pictures`†, `particles`†, `failed`†,
+# `error`, the parameters (`mesh`, `parents`, `rule`, `integration`, `solver`, `ranks`,
+# `target`, `dtheta`, `dtheta_max`, `growth`, `steps`), `restarted_from`† and
+# `checkpoints`†. A failed run exits with status 1 and one line on stderr, and still writes
+# summary.json with the steps that converged.
 
 # %%
 import argparse
@@ -55,7 +58,8 @@ from mpi4py import MPI
 
 import numpy as np
 
-from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun
+from fenicsx_mpm.checkpoint import CheckpointError
+from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
 from fenicsx_mpm.io import write_json
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import load_vane_mesh
@@ -67,7 +71,7 @@ from fenicsx_mpm.scenes import vane
 parser = argparse.ArgumentParser(description="Vane turned through a large angle, F and F-bar.")
 add = parser.add_argument
 add("--mesh", default="layered-small", help="layered-small, coarse, paper, layered or XDMF")
-add("--target", type=float, default=0.5, help="final rotation (rad)")
+add("--target", type=float, default=0.5, help="rotation to reach (rad; by the last step)")
 add("--dtheta", type=float, default=5e-5, help="rotation of the first --rise-steps steps")
 add("--rise-steps", type=int, default=4, help="steps of --dtheta (the elastic rise)")
 add("--plateau-steps", type=int, default=4, help="then steps of 2 --dtheta")
@@ -84,6 +88,8 @@ add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: sn
 add("--no-xdmf", action="store_true", help="write no XDMF or VTKHDF files")
 add("--out", type=Path, default=Path("out/vane_large"))
 add("--paper", action="store_true", help="the layered paper-scale mesh (overrides --mesh)")
+add("--report-every", type=int, default=10, help="summary.json and plots every k steps")
+add_checkpoint_arguments(parser)
 args = parser.parse_args()
 if args.paper:
     args.mesh = "layered"
@@ -102,7 +108,9 @@ errors.need(args.growth >= 1.0, "--growth", "≥ 1", args.growth)
 errors.at_least("--rise-steps", args.rise_steps, 0)
 errors.at_least("--plateau-steps", args.plateau_steps, 0)
 errors.at_least("--max-iterations", args.max_iterations, 1)
-errors.at_least("--write-every", args.write_every, 0)
+for flag in ("--write-every", "--checkpoint-every", "--report-every"):
+    errors.at_least(flag, getattr(args, flag[2:].replace("-", "_")), 0)
+errors.restart_folder(args.restart)
 errors.rule("--rule", args.rule)
 try:
     snapshots = sorted(float(s) for s in args.snapshots.split(",") if s.strip())
@@ -111,7 +119,7 @@ except ValueError:
 increments = [args.dtheta] * args.rise_steps + [2 * args.dtheta] * args.plateau_steps
 while sum(increments) < args.target * (1 - 1e-12) and not errors:
     last = increments[-1] if increments else args.dtheta
-    increments.append(min(last * args.growth, args.dtheta_max, args.target - sum(increments)))
+    increments.append(min(last * args.growth, args.dtheta_max))  # a longer run shares its steps
 rotation = np.concatenate([[0.0], np.cumsum(increments)])
 keys = ("rule", "integration", "solver", "target", "dtheta", "dtheta_max", "growth")
 parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
@@ -123,6 +131,9 @@ def refused(reason: str) -> dict:
 
 
 run.check_input(errors, refused)
+restarts = run.find_restarts(
+    args.restart, formulations, len(increments), refused, checkpoint_every=args.checkpoint_every
+)
 try:
     msh, cell_tags, facet_tags = load_vane_mesh(comm, args.mesh)
 except ValueError as err:
@@ -144,8 +155,8 @@ run.log(f"mesh {args.mesh}: {len(increments)} steps to {rotation[-1]:.3f} rad, T
 soil_cells = cell_tags.find(vane.VANE_TAGS["soil"])
 
 
-def analysis(formulation: str) -> dict:
-    """Turn the vane to ``--target`` with one formulation; return its records."""
+def analysis(formulation: str, records: dict) -> None:
+    """Turn the vane to ``--target`` with one formulation, into ``records[formulation]``."""
     t0 = time.perf_counter()
     particles = vane.soil_particles(msh, cell_tags, args.rule)
     prob = MPMProblem(
@@ -162,16 +173,24 @@ def analysis(formulation: str) -> dict:
     )
     start = vane.soil_totals(prob.particles, msh, soil_cells)
     keys = ("newton_solves", "step_time", "cuts", "particles_crossed", "lost_particles")
-    rec = {"torque": [0.0], **{k: [] for k in keys}, "failed": None, "snapshots": []}
+    rec = {"torque": [0.0], **{k: [] for k in keys}, "failed": None, "start": start.tolist()}
     rec.update(empty_children=[int(start[2])], volume_change=[0.0], mass_change=[0.0])
+    first = restarts.get(formulation, 0) + 1
+    if formulation in restarts:  # the conditions of the checkpoint's step, then its state
+        vane.set_rotation(prob, facet_tags, increments[max(first - 2, 0)])
+        rec = prob.restore(run.restart_folder(formulation))["record"]
+        start = np.array(rec["start"])
+        run.log(f"{formulation}: restarted after step {first - 1}")
+    records[formulation] = rec
+    rec.update(snapshots=[], run_time=0.0, particles=len(particles))  # not checkpointed
     writer = None
     if not args.no_xdmf:
         files = (args.out / f"{kind}_{formulation}.xdmf" for kind in ("mesh", "particles"))
         writer = vane.VaneWriter(*files, msh, particles, vtkhdf=True)  # and .vtkhdf
         writer.write(prob)
-    pending = list(snapshots)
-    for step, dtheta in enumerate(increments, start=1):
-        vane.set_rotation(prob, facet_tags, dtheta)
+    pending = [t for t in snapshots if t > rotation[first - 1] * (1 + 1e-9)]
+    for step in range(first, len(increments) + 1):
+        vane.set_rotation(prob, facet_tags, increments[step - 1])
         try:
             result = prob.solve_step()
         except ConvergenceError as err:
@@ -204,9 +223,13 @@ def analysis(formulation: str) -> dict:
         k = args.write_every
         if writer and ((k > 0 and step % k == 0) or (k == 0 and snap) or step == len(increments)):
             writer.write(prob)
-    rec["run_time"] = time.perf_counter() - t0
-    rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
-    return rec
+        rec["run_time"] = time.perf_counter() - t0
+        rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
+        if run.checkpoint_due(step, len(increments)):
+            kept = {k: v for k, v in rec.items() if k != "snapshots"}
+            prob.checkpoint(run.checkpoint_folder(formulation), user_data={"record": kept})
+        if args.report_every and step % args.report_every == 0:
+            report(records)  # a long run keeps what it has computed
 
 
 # %% [markdown]
@@ -243,6 +266,7 @@ def report(records: dict) -> None:
             f: np.cumsum(r["particles_crossed"]).tolist() for f, r in records.items()
         },
         "plateau": plateau,
+        **run.restart_record(records, restarts),
         "pictures": {"torque": "torque.png", **pictures},
         "error": next((f"{f}: {r['failed']}" for f, r in records.items() if r["failed"]), None),
     }
@@ -252,9 +276,12 @@ def report(records: dict) -> None:
 
 
 # %%
-records = {}
+records: dict[str, dict] = {}
 for formulation in formulations:
-    records[formulation] = analysis(formulation)
+    try:
+        analysis(formulation, records)
+    except CheckpointError as err:  # a refused restart: nothing of the checkpoint is changed
+        run.refuse(f"--restart: {err}", refused)
     report(records)
 if failed := [f"{f}: {r['failed']}" for f, r in records.items() if r["failed"]]:
     run.fail(failed[0])

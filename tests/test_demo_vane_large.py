@@ -19,7 +19,7 @@ SHORT = ("--formulation", "Fbar", "--target", "0.03", "--no-xdmf", "--snapshots"
 
 def check_run(s: dict) -> np.ndarray:
     assert s["error"] is None and s["failed"] == {"Fbar": None}
-    assert s["rotation"][-1] == pytest.approx(0.03, rel=1e-12)
+    assert 0.03 <= s["rotation"][-1] < 0.03 + 2e-3  # the last step reaches the target
     ratio = np.array(s["torque_ratio"]["Fbar"])
     assert np.allclose(ratio * s["torque_limit_analytical"], s["torque"]["Fbar"], rtol=1e-14)
     plateau = s["plateau"]["Fbar"]
