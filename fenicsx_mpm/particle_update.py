@@ -111,3 +111,32 @@ def update_particles(
     if np.any(lost):
         p = p.take(~lost)
     return p, dropped, result
+
+
+def patch_volumetric_state(p: ParticleSet, materials: dict, num_cells: int) -> None:
+    """Give the particles of each parent (F̄ patch) the patch's elastic volumetric strain.
+
+    In the F̄-patch method every particle of a patch shares the patch's volume change, so
+    without cell crossing all of them carry the same elastic volumetric strain ln Jᵉ (the
+    plastic flow is isochoric). A particle that crossed into the patch brings its own; the
+    patch's one volumetric mode cannot relax the pressure jump, and Newton stalls. This
+    sets ln Jᵉ of every particle to the volume-weighted mean of its patch (bᵉ scaled by
+    ``exp(2/3 Δ ln Jᵉ)``, its deviatoric part and ε_p kept) and recomputes τ from bᵉ; the
+    total volume is unchanged. Without crossing it changes nothing (to round-off).
+
+    Args:
+        p: The particles (every particle in an owned cell; updated in place).
+        materials: Material by id (finite-strain, with ``update``).
+        num_cells: Number of owned cells.
+    """
+    if len(p) == 0:
+        return
+    ln_je = 0.5 * np.log(np.linalg.det(p.be))
+    held = np.bincount(p.cell, p.volume, num_cells)
+    mean = np.bincount(p.cell, p.volume * ln_je, num_cells) / np.where(held > 0, held, 1.0)
+    p.be = p.be * np.exp(2.0 / 3.0 * (mean[p.cell] - ln_je))[:, None, None]
+    eye = np.broadcast_to(np.eye(3), p.be.shape)
+    for mid, mat in materials.items():  # τ of the new bᵉ: the return map at ΔF = I
+        sel = p.material == mid
+        if np.any(sel):
+            p.tau[sel] = mat.update(eye[sel], p.be[sel], p.eps_p[sel], tangent=False).tau

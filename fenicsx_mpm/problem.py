@@ -38,7 +38,7 @@ from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
 from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion, check_vector
 from fenicsx_mpm.newton import NewtonHistory, NewtonOptions, solve_increment
-from fenicsx_mpm.particle_update import boundary_reactions, update_particles
+from fenicsx_mpm.particle_update import boundary_reactions, patch_volumetric_state, update_particles
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.search import create_search
 from fenicsx_mpm.step_assembly import StepFailure, StepSystem
@@ -654,4 +654,12 @@ class MPMProblem:
             with self.timings.measure("migration"):
                 self.particles = migrate_particles(
                     self.msh, self.particles, motion=frame, on_lost=self.on_lost
+                )
+        if self.integration == "filled" and self.formulation == "Fbar" and not self.small_strain:
+            # Particles that crossed into a patch bring their own volumetric history, which
+            # the patch's single ΔJ̄ could never relax (Newton then stalls): give them the
+            # patch's. Without crossing every particle of a patch has it already.
+            with self.timings.measure("particle_update"):
+                patch_volumetric_state(
+                    self.particles, self.materials, self.msh.topology.index_map(3).size_local
                 )

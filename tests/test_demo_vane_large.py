@@ -60,11 +60,14 @@ def test_large_rotation_refuses_bad_arguments_before_any_work(tmp_path):
 
 
 @pytest.mark.serial
-def test_tiny_mesh_writes_the_particles_of_the_section(tmp_path):
+def test_tiny_mesh_keeps_converging_after_crossing(tmp_path):
+    """On the two-ring tiny mesh, F̄ stalled at 0.027 rad (a Newton stagnation at 5e-2 that
+    no step cut removed) before crossing particles got their patch's volumetric state."""
     mesh = write_tiny_vane_mesh(tmp_path / "tiny.xdmf")
-    args = ("--mesh", str(mesh), "--target", "0.004", "--snapshots", "0.002,0.004")
-    s = run_demo(DEMO, tmp_path / "out", *args, "--no-xdmf")[1]
+    args = ("--mesh", str(mesh), "--target", "0.04", "--snapshots", "0.002,0.04")
+    s = run_demo(DEMO, tmp_path / "out", *args, "--no-xdmf", timeout=900)[1]
     assert s["error"] is None
+    assert s["rotation"][-1] >= 0.04 and sum(s["particles_crossed"]["Fbar"]) > 0
     assert set(s["pictures"]) == {"torque", "F", "Fbar"}
     # Locking: F is stiffer than F̄ at every step after the first.
     assert np.all(np.array(s["torque"]["F"][2:]) > np.array(s["torque"]["Fbar"][2:]))

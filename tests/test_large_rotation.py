@@ -206,3 +206,35 @@ def test_filled_integration_tangent_is_consistent_after_crossing(formulation):
     rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert errors[0] < 5e-2 * 1e-5 * norm(Kd), errors  # the remainder ≪ the first-order term
     assert np.all(rates > 1.9), rates
+
+
+def test_patch_volumetric_state_gives_each_patch_one_elastic_volume_change():
+    """Particles of one parent with different ln Jᵉ (as after crossing) end with the
+    patch's volume-weighted mean; their isochoric part, ε_p and volumes are kept and τ is
+    Hencky's τ of the new bᵉ (K ln Jᵉ I + 2μ dev ε); a patch already uniform is unchanged."""
+    from fenicsx_mpm.particle_update import patch_volumetric_state
+
+    msh = dolfinx.mesh.create_unit_cube(MPI.COMM_SELF, 1, 1, 1, dolfinx.mesh.CellType.tetrahedron)
+    p = create_particles(msh, "child-centroid")
+    material = HenckyVonMises(E=1e3, nu=0.3, rho_y=1e9)  # elastic: τ from bᵉ alone
+    rng = np.random.default_rng(7)
+    stretch = np.exp(rng.uniform(-0.02, 0.02, (len(p), 3)))
+    p.be = np.einsum("pi,ij->pij", stretch**2, np.eye(3))
+    p.be[p.cell == 0] = np.diag([1.01, 0.99, 1.02])  # parent 0: already one state
+    p.volume = rng.uniform(0.5, 1.5, len(p)) * p.volume0
+    before, volume = p.be.copy(), p.volume.copy()
+    patch_volumetric_state(p, {0: material}, msh.topology.index_map(3).size_local)
+
+    ln_je = 0.5 * np.log(np.linalg.det(p.be))
+    for c in np.unique(p.cell):
+        sel = p.cell == c
+        old = 0.5 * np.log(np.linalg.det(before[sel]))
+        assert np.allclose(ln_je[sel], np.average(old, weights=volume[sel]), atol=1e-14)
+    iso = p.be / np.cbrt(np.linalg.det(p.be))[:, None, None]
+    assert np.allclose(iso, before / np.cbrt(np.linalg.det(before))[:, None, None], atol=1e-14)
+    assert np.allclose(p.be[p.cell == 0], before[p.cell == 0], rtol=1e-14)
+    assert np.array_equal(p.volume, volume)
+    eps = 0.5 * np.log(np.einsum("pii->pi", p.be))  # diagonal bᵉ: principal log strains
+    tr = eps.sum(axis=1)
+    expected = material.K * tr[:, None] + 2 * material.mu * (eps - tr[:, None] / 3)
+    assert np.allclose(np.einsum("pii->pi", p.tau), expected, rtol=1e-12, atol=1e-12)
