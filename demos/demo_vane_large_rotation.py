@@ -1,26 +1,16 @@
 # %% [markdown]
 # # The vane turned through a large angle: particles streaming through the rotating mesh
 #
-# The set-up of `demo_vane_shear.py` (`fenicsx_mpm.scenes.vane`: a cruciform vane $r_v = H = 0.05$
-# m in a fixed cylinder of clay $R = 3 r_v$, smooth ends, Hencky–von Mises with $c_u =
-# \rho_y / \sqrt 2$), turned far beyond the paper's $2 \cdot 10^{-3}$ rad. The mesh turns
-# with the blade; the soil outside the failure cylinder $r = r_v$ stays put, so from about
-# $10^{-2}$ rad on it streams backwards through the mesh and the particles change cell at
-# every step. A perfectly plastic soil keeps the torque at
-#
-# $$T_\text{lim} = 2 \pi r_v^2 H c_u$$
-#
-# however far the vane turns; what the run measures is how far the computed torque drifts
-# from it as the particles cross cells (the cell-crossing error of standard MPM). The steps
-# are small up to the plateau, then grow by `--growth` per step up to `--dtheta-max`.
-#
-# Standard MPM integration (`--integration particles`) integrates each child with the
-# volumes of the particles it holds: once they stream, some children hold two particles and
-# some none, so the stresses of the band are no longer integrated over the band and the
-# torque falls away. `--integration filled` (the default) integrates every child over its
-# whole volume: its particles' weights are scaled to it, and an emptied child gets a point
-# carrying its parent's mean state (as Gauss points of filled elements take theirs from the
-# material points). The soil fills the mesh here, so nothing is counted that is not soil.
+# The vane of `demo_vane_shear.py` (`fenicsx_mpm.scenes.vane`) turned far beyond the
+# paper's $2 \cdot 10^{-3}$ rad. The mesh turns with the blade and the soil outside the
+# failure cylinder stays put, so from about $4 \cdot 10^{-3}$ rad on the particles stream
+# through the mesh. A perfectly plastic soil keeps the torque at $T_\text{lim} = 2 \pi r_v^2
+# H c_u$ however far the vane turns; the run measures how far the torque drifts from it as
+# particles cross cells. Steps: `--rise-steps` of `--dtheta`, `--plateau-steps` of twice
+# that, then each `--growth` times the last, up to `--dtheta-max`. With standard
+# integration (`--integration particles`) emptied and doubled children break the
+# equilibrium of the band and the torque falls away; `--integration filled` (the default;
+# the soil fills the mesh) integrates every child over its own volume (`demos/VANE.md` §7).
 #
 # ```
 # python demos/demo_vane_large_rotation.py                  # small layered mesh to 0.5 rad
@@ -197,18 +187,8 @@ def analysis(formulation: str, records: dict) -> None:
             rec["failed"] = str(err)
             run.log(f"{formulation}: step {step} failed: {err}")
             break
-        torque = result.torques["blade"]
-        now = vane.soil_totals(prob.particles, msh, soil_cells)
-        rec["torque"].append(torque)
-        rec["newton_solves"].append(result.iterations)
-        rec["step_time"].append(result.wall_time)
-        rec["cuts"].append(result.cuts)
-        rec["particles_crossed"].append(result.particles_crossed)
-        lost = sum(comm.allreduce(len(g), op=MPI.SUM) for g in prob.lost_gids)
-        rec["lost_particles"].append(lost)
-        rec["empty_children"].append(int(now[2]))
-        rec["volume_change"].append(now[0] / start[0] - 1.0)
-        rec["mass_change"].append(now[1] / start[1] - 1.0)
+        torque, now = result.torques["blade"], vane.soil_totals(prob.particles, msh, soil_cells)
+        vane.append_large_rotation_step(rec, result, prob, now, start)
         run.log(
             f"{formulation}: step {step:3d} θ = {rotation[step]:.4f} rad, T = {torque / T_lim:.4f}"
             f" T_lim, Newton {result.iterations}, cuts {result.cuts}, crossed "
@@ -243,14 +223,10 @@ def report(records: dict) -> None:
         return
     title = f"mesh {args.mesh}, integration {args.integration}"
     pictures = vane.large_rotation_figures(args.out, rotation, records, T_lim, title)
-    plateau = {}
-    for f, r in records.items():
-        ratio = np.array(r["torque"]) / T_lim
-        late = ratio[rotation[: ratio.size] >= args.plateau_from]
-        lo, hi = (float(late.min()), float(late.max())) if late.size else (None, None)
-        within = late.size > 0 and bool(np.all(np.abs(late - 1.0) <= 0.05))
-        plateau[f] = {"from_rotation": args.plateau_from, "min": lo, "max": hi}
-        plateau[f]["within_5pct"] = within
+    plateau = {
+        f: vane.plateau_band(np.array(r["torque"]) / T_lim, rotation, args.plateau_from)
+        for f, r in records.items()
+    }
     each = ("torque", "particles_crossed", "lost_particles", "empty_children", "volume_change")
     each += ("mass_change", "newton_solves", "step_time", "cuts", "run_time", "particles")
     each += ("failed",)

@@ -398,6 +398,43 @@ def soil_totals(p: ParticleSet, msh: dolfinx.mesh.Mesh, soil_cells: np.ndarray) 
     return msh.comm.allreduce(np.array(local, dtype=float), op=MPI.SUM)
 
 
+def append_large_rotation_step(rec: dict, result, prob, now: np.ndarray, start) -> None:
+    """Append a converged step to the record of a large-rotation run (collective).
+
+    Args:
+        rec: The record (``torque``, ``newton_solves``, ``step_time``, ``cuts``,
+            ``particles_crossed``, ``lost_particles``, ``empty_children``,
+            ``volume_change``, ``mass_change``: lists).
+        result: The step's :class:`~fenicsx_mpm.problem.StepResult`.
+        prob: The problem (its ``lost_gids``).
+        now: :func:`soil_totals` after the step.
+        start: :func:`soil_totals` at the start of the run.
+    """
+    rec["torque"].append(result.torques["blade"])
+    rec["newton_solves"].append(result.iterations)
+    rec["step_time"].append(result.wall_time)
+    rec["cuts"].append(result.cuts)
+    rec["particles_crossed"].append(result.particles_crossed)
+    rec["lost_particles"].append(sum(prob.comm.allreduce(len(g)) for g in prob.lost_gids))
+    rec["empty_children"].append(int(now[2]))
+    rec["volume_change"].append(float(now[0] / start[0] - 1.0))
+    rec["mass_change"].append(float(now[1] / start[1] - 1.0))
+
+
+def plateau_band(ratio: np.ndarray, rotation: np.ndarray, start: float) -> dict:
+    """Range of T / T_lim from the rotation ``start`` on, and whether it stays within ±5 %.
+
+    Args:
+        ratio: T / T_lim after each step, from 0.
+        rotation: The rotation after each step, from 0 (at least as long as ``ratio``).
+        start: The rotation the plateau is judged from.
+    """
+    late = ratio[np.asarray(rotation[: ratio.size]) >= start]
+    lo, hi = (float(late.min()), float(late.max())) if late.size else (None, None)
+    within = late.size > 0 and bool(np.all(np.abs(late - 1.0) <= 0.05))
+    return {"from_rotation": start, "min": lo, "max": hi, "within_5pct": within}
+
+
 def mid_height_slab(p: ParticleSet, comm: MPI.Comm = MPI.COMM_WORLD) -> np.ndarray | None:
     """x, y and eps_p of the particles in the middle half of the height, on rank 0.
 
