@@ -11,6 +11,7 @@
 # integration (`--integration particles`) emptied and doubled children break the
 # equilibrium of the band and the torque falls away; `--integration filled` (the default;
 # the soil fills the mesh) integrates every child over its own volume (`demos/VANE.md` §7).
+# Four particles per child (`children-degree-2`) leave few children empty as they stream.
 #
 # ```
 # python demos/demo_vane_large_rotation.py                  # small layered mesh to 0.5 rad
@@ -70,7 +71,7 @@ add("--dtheta-max", type=float, default=2e-3, help="largest rotation per step (r
 add("--plateau-from", type=float, default=1e-3, help="rotation the plateau is judged from")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
 add("--integration", choices=INTEGRATIONS, default="filled", help="how children are integrated")
-add("--rule", default="child-centroid", help="particle rule")
+add("--rule", default="children-degree-2", help="particle rule (4 per child)")
 add("--solver", choices=sorted(vane.SOLVERS), default="direct")
 add("--max-iterations", type=int, default=40, help="Newton iterations per attempt before a cut")
 add("--snapshots", default="0.01,0.1,0.25,0.5", help="rotations of the section pictures")

@@ -65,6 +65,7 @@ def test_tiny_mesh_keeps_converging_after_crossing(tmp_path):
     no step cut removed) before crossing particles got their patch's volumetric state."""
     mesh = write_tiny_vane_mesh(tmp_path / "tiny.xdmf")
     args = ("--mesh", str(mesh), "--target", "0.04", "--snapshots", "0.002,0.04")
+    args += ("--rule", "child-centroid")
     s = run_demo(DEMO, tmp_path / "out", *args, "--no-xdmf", timeout=900)[1]
     assert s["error"] is None
     assert s["rotation"][-1] >= 0.04 and sum(s["particles_crossed"]["Fbar"]) > 0
