@@ -54,3 +54,10 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) $(OUT)
+
+# The speed–accuracy study (bench/tradeoff.py --full, about 40 minutes on 2 cores) and its
+# report (bench/REPORT.md, bench/figures/), from the committed code.
+.PHONY: report
+report: $(STAMP)
+	$(PY) bench/tradeoff.py --full --out bench/results/tradeoff_full.json
+	$(PY) bench/report.py bench/results/tradeoff_full.json
