@@ -241,14 +241,15 @@ def scaling_plot(scaling: dict, path: Path) -> None:
     rows = scaling["rows"]
     slopes = scaling.get("loglog_slopes_against_particles", {})
     x = [r["particles"] for r in rows]
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig, ax = plt.subplots(figsize=(10.5, 5.5))
     series = [("per_solve", "whole solve", [r["per_solve_s"] for r in rows])]
     series += [("fe_solve", "plain FE solve", [r["fe_solve"]["total"] for r in rows])]
     series += [
         (k, name, [r["per_solve_parts_s"].get(k, 0.0) for r in rows])
         for k, name in SCALING_PARTS.items()
     ]
-    for key, name, y in series:
+    colours = plt.get_cmap("tab20").colors
+    for k, (key, name, y) in enumerate(series):
         if min(y) <= 0:
             continue
         ax.plot(
@@ -256,7 +257,7 @@ def scaling_plot(scaling: dict, path: Path) -> None:
             y,
             "o-" if key != "fe_solve" else ":",
             ms=3,
-            color=None if key != "fe_solve" else "k",
+            color="k" if key == "fe_solve" else colours[(2 * k) % 20 if k < 10 else 2 * k - 19],
             label=f"{name} (slope {slopes.get(key, float('nan')):.2f})",
         )
     ax.plot(x, [1e-6 * xi for xi in x], color="0.6", lw=0.8, label="slope 1 (1 µs per particle)")
@@ -266,7 +267,7 @@ def scaling_plot(scaling: dict, path: Path) -> None:
     ax.set_ylabel("seconds per Newton solve")
     ax.set_title("Fbar load step against size, by part")
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
