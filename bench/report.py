@@ -21,7 +21,7 @@ BENCH = Path(__file__).resolve().parent
 GROUPS = {"column": "deformation", "locking": "nu", "fe_comparison": "mesh"}
 """Settings that change the problem itself: a Pareto front per value."""
 
-HIDDEN = {"h", "rule", "rtol", "cells", "theta_end"}
+HIDDEN = {"h", "rtol", "cells", "theta_end"}
 """Settings left out of labels (implied by another, or constant)."""
 
 EXTRA_COLUMNS = {
@@ -68,21 +68,44 @@ def _fmt(value) -> str:
     return str(value)
 
 
-def label(p: dict, keys: list[str]) -> str:
-    """Short label of a point: its id number and the settings that vary."""
+SCHEDULE = ("dtheta", "late_after", "dtheta_late", "steps")
+
+
+def label(p: dict, keys: list[str], base: dict | None = None) -> str:
+    """Short label of a point: the settings in ``keys`` that differ from ``base``'s.
+
+    Args:
+        p: The point.
+        keys: Settings worth naming (those that vary within the problem).
+        base: Settings of the reference point (``None``: name every key).
+
+    Returns:
+        E.g. ``"F N=8"`` or, for the vane's load schedule, ``"Δθ 1e-04×2+2e-04×4"``.
+    """
     s = p["settings"]
     parts = []
+    schedule = "dtheta" in s
+    if (
+        schedule
+        and any(k in keys for k in SCHEDULE)
+        and (base is None or any(s.get(k) != base.get(k) for k in SCHEDULE))
+    ):
+        early = min(s["late_after"], s["steps"])
+        text = f"Δθ {s['dtheta']:g}×{early}"
+        if s["steps"] > early:
+            text += f"+{s['dtheta_late']:g}×{s['steps'] - early}"
+        parts.append(text)
     for k in keys:
         v = s.get(k)
+        if (schedule and k in SCHEDULE) or (base is not None and v == base.get(k)):
+            continue
         if k == "formulation":
             parts.append(v)  # "Fbar": the plots' font has no combining macron
-        elif k in ("mesh", "case", "solver"):
+        elif k in ("mesh", "case", "solver", "rule"):
             parts.append(str(v))
         else:
             parts.append(f"{k}={_fmt(v)}")
-    if "rule" in s and s["rule"] != "child-centroid" and "rule" not in keys:
-        parts.append(s["rule"])
-    return " ".join(parts)
+    return " ".join(parts) or "base"
 
 
 def _groups(problem: str, points: list[dict]) -> dict:
@@ -112,19 +135,29 @@ def pareto_plot(problem: str, title: str, points: list[dict], path: Path) -> dic
         y = [max(p["error"], floor) for p in ok]
         name = f"{key} = {group}" if key else "points"
         ax.scatter(x, y, s=18, color=colour, label=name, zorder=3)
-        for p, xi, yi in zip(ok, x, y, strict=True):
-            ax.annotate(
-                f"{p['id'].split('-')[-1]}: {label(p, [q for q in keys if q != key])}",
+        base = members[0]["settings"]  # labels name what differs from the group's first
+        for j, (p, xi, yi) in enumerate(zip(ok, x, y, strict=True)):
+            note = ax.annotate(
+                f"{p['id'].split('-')[-1]}: {label(p, [q for q in keys if q != key], base)}",
                 (xi, yi),
                 fontsize=6,
-                xytext=(3, 2),
+                xytext=(3, 2 + 6 * (j % 3)),
                 textcoords="offset points",
                 color=colour,
             )
+            note.set_in_layout(False)
         front = pareto_front(members)
         fronts[group] = front
         fp = sorted((p for p in ok if p["id"] in front), key=lambda p: p["wall_s"])
         if fp:
+            ax.scatter(
+                [p["wall_s"] for p in fp],
+                [max(p["error"], floor) for p in fp],
+                s=60,
+                facecolors="none",
+                edgecolors=colour,
+                zorder=4,
+            )
             ax.step(
                 [p["wall_s"] for p in fp],
                 [max(p["error"], floor) for p in fp],
@@ -203,7 +236,7 @@ def vane_plot(points: list[dict], path: Path) -> None:
                 "-" if p["settings"]["formulation"] == "Fbar" else "--",
                 lw=1,
                 color=f"C{k % 10}",
-                label=f"{p['id'].split('-')[-1]}: {label(p, keys)}",
+                label=f"{p['id'].split('-')[-1]}: {label(p, keys, points[0]['settings'])}",
             )
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_xlabel("rotation (rad)")
@@ -285,8 +318,6 @@ def _cell(value, fmt: str) -> str:
 def problem_table(problem: str, points: list[dict], fronts: dict) -> list[str]:
     """Markdown table of one problem's points (★: on the Pareto front of its group)."""
     keys = _varying(points)
-    if "rule" in {k for p in points for k in p["settings"]} and "rule" not in keys:
-        keys.append("rule")
     extras = EXTRA_COLUMNS.get(problem, [])
     head = ["id", *keys, "error", "front", "wall (s)", "process wall (s)", "CPU (s)"]
     head += ["peak RSS (MB)", "DOFs", "particles", "Newton solves", "load"]
