@@ -399,7 +399,9 @@ def write_report(data: dict, report: Path, figures: Path, source: Path) -> None:
         "rank's (the total is up to twice that). **DOFs** = 3 × (vertices + edges) of the "
         "mesh of parents. **Newton solves** count the linear solves of the converged "
         "attempts, predictor included. **★** marks a point on the Pareto front of its "
-        "group (no other point is both cheaper and more accurate).",
+        "group (no other point is both cheaper and more accurate; ringed in the plots). "
+        "In the plots a point is labelled by its id number and the settings that differ "
+        "from the first point of its group (`base`); errors at round-off are drawn at 1e-16.",
         "",
     ]
     for problem, meta in data["problems"].items():
