@@ -357,6 +357,16 @@ def scaling_table(scaling: dict) -> list[str]:
     lines += ["| part | slope |", "|---|---:|"]
     for k, v in slopes.items():
         lines.append(f"| {names.get(k, SCALING_PARTS.get(k, k))} | {v:.2f} |")
+    above = [
+        f"{names.get(k, SCALING_PARTS.get(k, k))} ({v:.3f})" for k, v in slopes.items() if v > 1.1
+    ]
+    x = [r["particles"] for r in rows]
+    lines += [
+        "",
+        f"Over {x[0]:,} to {x[-1]:,} particles, slopes above the target 1.1: "
+        + (", ".join(above) if above else "none")
+        + ". Every size ran on the shared machine (its load in the table).",
+    ]
     return lines
 
 
