@@ -55,8 +55,8 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) $(OUT)
 
-# The speed–accuracy study (bench/tradeoff.py --full, about 40 minutes on 2 cores) and its
-# report (bench/REPORT.md, bench/figures/), from the committed code.
+# The speed–accuracy study (bench/tradeoff.py --full: 59 minutes measured on the shared
+# 2-core machine) and its report (bench/REPORT.md, bench/figures/), from the committed code.
 .PHONY: report
 report: $(STAMP)
 	$(PY) bench/tradeoff.py --full --out bench/results/tradeoff_full.json

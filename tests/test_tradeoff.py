@@ -85,3 +85,17 @@ def test_scaling_rows_and_references_are_recorded(quick):
     assert quick["fe_references"] and quick["fe_references"][0]["best_s"] > 0
     for key in ("machine", "date", "command", "commit", "duration_s"):
         assert quick[key], key
+
+
+def test_report_writes_every_table_and_figure(quick, tmp_path):
+    import report
+
+    data = tmp_path / "quick.json"
+    data.write_text(json.dumps(quick))
+    report.main([str(data), "--report", str(tmp_path / "R.md"), "--figures", str(tmp_path / "f")])
+    text = (tmp_path / "R.md").read_text()
+    for problem in tradeoff.PROBLEMS:
+        assert (tmp_path / "f" / f"pareto_{problem}.png").stat().st_size > 0
+        assert f"(`{problem}`)" in text
+    assert (tmp_path / "f" / "scaling.png").exists() and "Log–log slopes" in text
+    assert all(p["id"] in text for p in quick["points"])
