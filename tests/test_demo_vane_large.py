@@ -36,17 +36,24 @@ def check_run(s: dict) -> np.ndarray:
     return np.array(s["torque"]["Fbar"])
 
 
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    """The short run on one rank (shared by the tests of this module)."""
+    out = tmp_path_factory.mktemp("vane_large_one")
+    return out, run_demo(DEMO, out, *SHORT, timeout=900)[1]
+
+
 @pytest.mark.serial
-def test_large_rotation_torque_stays_in_the_band(tmp_path):
-    s = run_demo(DEMO, tmp_path / "one", *SHORT, timeout=900)[1]
+def test_large_rotation_torque_stays_in_the_band(serial_run):
+    out, s = serial_run
     check_run(s)
     assert s["pictures"]["Fbar"] == "section_Fbar.png"
-    assert (tmp_path / "one" / "torque.png").exists()
+    assert (out / "torque.png").exists()
 
 
 @pytest.mark.serial
-def test_large_rotation_on_two_ranks_gives_the_same_torques(tmp_path):
-    one = check_run(run_demo(DEMO, tmp_path / "one", *SHORT, timeout=900)[1])
+def test_large_rotation_on_two_ranks_gives_the_same_torques(serial_run, tmp_path):
+    one = check_run(serial_run[1])
     two = check_run(run_demo(DEMO, tmp_path / "two", *SHORT, ranks=2, timeout=900)[1])
     assert np.allclose(two, one, rtol=1e-6, atol=0.0)
 
