@@ -27,7 +27,7 @@ def check_run(s: dict) -> np.ndarray:
     late = ratio[np.array(s["rotation"]) >= plateau["from_rotation"]]
     assert np.all(np.abs(late - 1.0) <= 0.05)
     assert s["lost_particles"]["Fbar"][-1] == 0
-    assert s["mass_change"]["Fbar"][-1] == 0.0
+    assert abs(s["mass_change"]["Fbar"][-1]) < 1e-14  # the same particles (round-off)
     assert max(abs(v) for v in s["volume_change"]["Fbar"]) < 1e-6
     crossed = s["particles_crossed"]["Fbar"]
     assert s["particles_crossed_total"]["Fbar"][-1] == sum(crossed)
