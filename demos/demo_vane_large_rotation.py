@@ -173,7 +173,8 @@ def analysis(formulation: str, records: dict) -> None:
         start = np.array(rec["start"])
         run.log(f"{formulation}: restarted after step {first - 1}")
     records[formulation] = rec
-    rec.update(snapshots=[], run_time=0.0, particles=len(particles))  # not checkpointed
+    before = rec.get("run_time", 0.0)  # of the run up to the checkpoint
+    rec.update(snapshots=[], particles=comm.allreduce(len(particles)))  # not checkpointed
     writer = None
     if not args.no_xdmf:
         files = (args.out / f"{kind}_{formulation}.xdmf" for kind in ("mesh", "particles"))
@@ -204,7 +205,7 @@ def analysis(formulation: str, records: dict) -> None:
         k = args.write_every
         if writer and ((k > 0 and step % k == 0) or (k == 0 and snap) or step == len(increments)):
             writer.write(prob)
-        rec["run_time"] = time.perf_counter() - t0
+        rec["run_time"] = before + time.perf_counter() - t0
         rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
         if run.checkpoint_due(step, len(increments)):
             kept = {k: v for k, v in rec.items() if k != "snapshots"}

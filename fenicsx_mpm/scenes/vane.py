@@ -475,7 +475,8 @@ def large_rotation_figures(
         bx.plot(rotation[1:n], r["particles_crossed"], ".-", ms=3, label=f"{f}: crossed")
         bx.plot(rotation[:n], r["empty_children"], ":", label=f"{f}: empty children")
     ax.axhspan(0.95, 1.05, color="grey", alpha=0.2, label="T_lim ± 5 %")
-    ax.set(xlabel="rotation θ (rad)", ylabel="T / T_lim", ylim=(0, 1.3))
+    top = max([1.3] + [1.05 * max(r["torque"]) / T_lim for r in records.values()])
+    ax.set(xlabel="rotation θ (rad)", ylabel="T / T_lim", ylim=(0, top))
     ax.set_title(title)
     bx.set(xlabel="rotation θ (rad)", ylabel="particles per step", yscale="symlog")
     for a in (ax, bx):
