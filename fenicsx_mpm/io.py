@@ -333,6 +333,44 @@ class _SeriesWriter:
         self.close()
 
 
+def check_particle_fields(fields: Iterable[str], who: str) -> tuple[str, ...]:
+    """The names of a particle writer's fields, each one of :data:`PARTICLE_FIELDS`.
+
+    Raises:
+        ValueError: For an unknown name (``who`` names the writer).
+    """
+    fields = tuple(fields)
+    if unknown := [f for f in fields if f not in PARTICLE_FIELDS]:
+        raise ValueError(f"{who}: unknown fields {unknown}; known: {sorted(PARTICLE_FIELDS)}")
+    return fields
+
+
+def particle_field_values(
+    particles: ParticleSet,
+    fields: Iterable[str],
+    extra: Mapping[str, np.ndarray] | None,
+    who: str,
+) -> tuple[dict[str, np.ndarray], str | None]:
+    """The values of a writer's fields and of the extra ones, and what is wrong with them.
+
+    Returns:
+        ``{name: values}`` (fields first), and a message naming ``who`` if an extra field
+        clashes with a field or is not ``shape=(n, ...)`` (``None`` if all is well): the
+        caller raises it, on every rank if it writes collectively.
+    """
+    n = len(particles)
+    values = {name: np.asarray(PARTICLE_FIELDS[name](particles)) for name in fields}
+    error = None
+    for name, value in (extra or {}).items():
+        value = np.asarray(value)
+        if name in values:
+            error = f"{who}: extra field {name!r} clashes with a field"
+        elif value.shape[:1] != (n,):
+            error = f"{who}: extra field {name!r} has shape {value.shape}, expected ({n}, ...)"
+        values[name] = value
+    return values, error
+
+
 class ParticleWriter(_SeriesWriter):
     """A time series of particle point clouds: XDMF (Polyvertex) with HDF5 heavy data.
 
@@ -363,12 +401,7 @@ class ParticleWriter(_SeriesWriter):
         *,
         fields: Iterable[str] = DEFAULT_PARTICLE_FIELDS,
     ):
-        self.fields = tuple(fields)
-        unknown = [f for f in self.fields if f not in PARTICLE_FIELDS]
-        if unknown:
-            raise ValueError(
-                f"ParticleWriter: unknown fields {unknown}; known: {sorted(PARTICLE_FIELDS)}"
-            )
+        self.fields = check_particle_fields(fields, "ParticleWriter")
         self._series = _Series(comm, filename, "particles")
 
     def write(
@@ -391,19 +424,10 @@ class ParticleWriter(_SeriesWriter):
         series.check_open()
         series.check_time(t)
         n = len(particles)
-        data: dict[str, np.ndarray] = {"x": particles.x}
-        for name in self.fields:
-            data[name] = PARTICLE_FIELDS[name](particles)
-        for name, value in (extra or {}).items():
-            value = np.asarray(value)
-            if name in data:
-                raise ValueError(f"ParticleWriter: extra field {name!r} clashes with a field")
-            if value.shape[:1] != (n,):
-                raise ValueError(
-                    f"ParticleWriter: extra field {name!r} has shape {value.shape}, "
-                    f"expected ({n}, ...)"
-                )
-            data[name] = value
+        values, error = particle_field_values(particles, self.fields, extra, "ParticleWriter")
+        if error is not None:
+            raise ValueError(error)
+        data: dict[str, np.ndarray] = {"x": particles.x, **values}
         data["topology"] = np.arange(n, dtype=PETSc.IntType) + (series.comm.exscan(n) or 0)
         shapes = {k: v.shape[1:] for k, v in data.items()}
         for k, s in shapes.items():
@@ -429,9 +453,71 @@ class ParticleWriter(_SeriesWriter):
         series.add_grid(t, grid)
 
 
-def _is_dg0(V: dolfinx.fem.FunctionSpace) -> bool:
+def is_dg0(V: dolfinx.fem.FunctionSpace) -> bool:
+    """Whether ``V`` is a (scalar, vector or tensor) DG0 space: cell data for the writers."""
     element = V.element.basix_element
     return element.discontinuous and element.degree == 0
+
+
+class ChildMesh:
+    """The mesh of the 8 linear children of each parent, its nodes those of P1-iso-P2.
+
+    What the XDMF and VTKHDF mesh writers write: rows are the owned iso nodes of each rank
+    in rank order (the global numbering of the iso space's index map) and the children of
+    the owned parents, 8 per parent in order.
+    """
+
+    def __init__(self, msh: dolfinx.mesh.Mesh):
+        self.msh = msh
+        element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1)
+        self.S = dolfinx.fem.functionspace(msh, element)
+        imap = self.S.dofmap.index_map
+        self.num_nodes = imap.size_local
+        self.node_start = imap.local_range[0]
+        self.num_global_nodes = imap.size_global
+        self.num_parents = msh.topology.index_map(msh.topology.dim).size_local
+        nodes = self.S.dofmap.list[: self.num_parents][:, CHILD_NODES].reshape(-1, 4)
+        self.connectivity = imap.local_to_global(nodes.ravel().astype(np.int32))
+        self._iso: dict[tuple[int, ...], dolfinx.fem.Function] = {}
+        self._maps: dict[int, tuple[dolfinx.fem.FunctionSpace, np.ndarray]] = {}
+
+    def points(self) -> np.ndarray:
+        """The owned nodes, ``shape=(num_nodes, 3)``."""
+        return self.S.tabulate_dof_coordinates()[: self.num_nodes]
+
+    def _node_map(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
+        """The (block) dof of ``V`` at each owned node (both spaces nodal at the iso nodes)."""
+        cached = self._maps.get(id(V))
+        if cached is None or cached[0] is not V:
+            imap = self.S.dofmap.index_map
+            dof = np.empty(imap.size_local + imap.num_ghosts, dtype=np.int32)
+            dof[self.S.dofmap.list] = V.dofmap.list
+            cached = self._maps[id(V)] = (V, dof[: self.num_nodes])
+        return cached[1]
+
+    def node_values(self, u: dolfinx.fem.Function) -> np.ndarray:
+        """A continuous ``u`` at the owned nodes (interpolated into iso first if it is not)."""
+        V = u.function_space
+        shape = tuple(V.value_shape)
+        if V.element.basix_element.family != basix.ElementFamily.iso:
+            if shape not in self._iso:
+                element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1, shape=shape)
+                self._iso[shape] = dolfinx.fem.Function(
+                    dolfinx.fem.functionspace(self.msh, element)
+                )
+            w = self._iso[shape]
+            w.interpolate(u)
+            u, V = w, w.function_space
+        u.x.scatter_forward()
+        values = u.x.array.real.reshape(-1, V.dofmap.bs)[self._node_map(V)]
+        return values.reshape(-1, *shape)
+
+    def child_values(self, u: dolfinx.fem.Function) -> np.ndarray:
+        """A DG0 ``u`` on each child of the owned parents (the parent's value, 8 times)."""
+        V = u.function_space
+        u.x.scatter_forward()
+        values = u.x.array.real.reshape(-1, V.dofmap.bs)[V.dofmap.list[: self.num_parents, 0]]
+        return np.repeat(values.reshape(-1, *V.value_shape), 8, axis=0)
 
 
 class MeshWriter(_SeriesWriter):
@@ -465,44 +551,10 @@ class MeshWriter(_SeriesWriter):
         self.msh = msh
         self.moving = moving
         self._series = _Series(msh.comm, filename, "mesh")
-        element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1)
-        self._S = dolfinx.fem.functionspace(msh, element)
-        self._iso: dict[tuple[int, ...], dolfinx.fem.Function] = {}
-        self._perm: dict[int, tuple[dolfinx.fem.FunctionSpace, np.ndarray]] = {}
+        self._grid = ChildMesh(msh)
+        self._topology = self._grid.connectivity.reshape(-1, 4)
         self._topology_item: ET.Element | None = None
         self._geometry_item: ET.Element | None = None
-        imap = self._S.dofmap.index_map
-        self._num_nodes = imap.size_local
-        self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
-        nodes = self._S.dofmap.list[: self._num_cells][:, CHILD_NODES].reshape(-1, 4)
-        self._topology = imap.local_to_global(nodes.ravel().astype(np.int32)).reshape(-1, 4)
-
-    def _node_map(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
-        """Local (block) dof of ``V`` at each owned writer node (both nodal at the iso nodes)."""
-        key = id(V)
-        if key not in self._perm or self._perm[key][0] is not V:
-            imap = self._S.dofmap.index_map
-            perm = np.empty(imap.size_local + imap.num_ghosts, dtype=np.int32)
-            perm[self._S.dofmap.list] = V.dofmap.list
-            self._perm[key] = (V, perm[: self._num_nodes])
-        return self._perm[key][1]
-
-    def _nodal_values(self, u: dolfinx.fem.Function) -> np.ndarray:
-        V = u.function_space
-        shape = tuple(V.value_shape)
-        if V.element.basix_element.family != basix.ElementFamily.iso:
-            if shape not in self._iso:
-                element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1, shape=shape)
-                self._iso[shape] = dolfinx.fem.Function(
-                    dolfinx.fem.functionspace(self.msh, element)
-                )
-            w = self._iso[shape]
-            w.interpolate(u)
-            u, V = w, w.function_space
-        u.x.scatter_forward()
-        bs = V.dofmap.bs
-        values = u.x.array.real.reshape(-1, bs)[self._node_map(V)]
-        return values.reshape((-1, *shape)) if shape else values[:, 0]
 
     def write(
         self,
@@ -538,16 +590,10 @@ class MeshWriter(_SeriesWriter):
         for u in functions:
             if u.function_space.mesh is not self.msh:
                 raise ValueError(f"MeshWriter: function {u.name!r} is on another mesh")
-            V = u.function_space
-            if _is_dg0(V):
-                bs = V.dofmap.bs
-                u.x.scatter_forward()
-                values = u.x.array.real.reshape(-1, bs)[V.dofmap.list[: self._num_cells, 0]]
-                shape = tuple(V.value_shape)
-                values = values.reshape((-1, *shape)) if shape else values[:, 0]
-                cell[u.name] = np.repeat(values, 8, axis=0)
+            if is_dg0(u.function_space):
+                cell[u.name] = self._grid.child_values(u)
             else:
-                nodal[u.name] = self._nodal_values(u)
+                nodal[u.name] = self._grid.node_values(u)
         for name, values in (*nodal.items(), *cell.items()):
             _attribute(name, ET.Element("DataItem"), values.shape[1:], "Node")
 
@@ -556,9 +602,9 @@ class MeshWriter(_SeriesWriter):
         if displacement is not None and not self.moving:
             raise ValueError("MeshWriter: a displacement needs moving=True")
         if self._geometry_item is None or self.moving:
-            x = self._S.tabulate_dof_coordinates()[: self._num_nodes]
+            x = self._grid.points()
             if displacement is not None:
-                x = x + self._nodal_values(displacement)
+                x = x + self._grid.node_values(displacement)
             data["geometry"] = x
         if self._topology_item is None:
             data["topology"] = self._topology

@@ -35,17 +35,21 @@ from mpi4py import MPI
 
 import numpy as np
 
-import basix
-import basix.ufl
 import dolfinx
 import dolfinx.fem
 import dolfinx.mesh
 
 from fenicsx_mpm._hdf5 import H5File
-from fenicsx_mpm.io import DEFAULT_PARTICLE_FIELDS, PARTICLE_FIELDS, check_writable_folder
+from fenicsx_mpm.io import (
+    DEFAULT_PARTICLE_FIELDS,
+    ChildMesh,
+    check_particle_fields,
+    check_writable_folder,
+    is_dg0,
+    particle_field_values,
+)
 from fenicsx_mpm.io import _SeriesWriter as _XDMFSeriesWriter
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.subdivision import CHILD_NODES
 
 __all__ = ["MeshVTKHDFWriter", "ParticleVTKHDFWriter"]
 
@@ -281,12 +285,7 @@ class ParticleVTKHDFWriter(_SeriesWriter):
         *,
         fields: Iterable[str] = DEFAULT_PARTICLE_FIELDS,
     ):
-        self.fields = tuple(fields)
-        unknown = [f for f in self.fields if f not in PARTICLE_FIELDS]
-        if unknown:
-            raise ValueError(
-                f"ParticleVTKHDFWriter: unknown fields {unknown}; known: {sorted(PARTICLE_FIELDS)}"
-            )
+        self.fields = check_particle_fields(fields, "ParticleVTKHDFWriter")
         self._series = _Series(comm, filename, "ParticleVTKHDFWriter", "PolyData")
         self._offsets_end = 0  # where the next step's vertex offsets start
 
@@ -311,22 +310,9 @@ class ParticleVTKHDFWriter(_SeriesWriter):
         series.check_open()
         series.check_time(t)
         n = len(particles)
-        fields: dict[str, tuple[str, np.ndarray]] = {}
-        for name in self.fields:
-            fields[name] = ("Point", np.asarray(PARTICLE_FIELDS[name](particles)))
-        error = None
-        for name, value in (extra or {}).items():
-            value = np.asarray(value)
-            if name in fields:
-                error = f"ParticleVTKHDFWriter: extra field {name!r} clashes with a field"
-            elif value.shape[:1] != (n,):
-                error = (
-                    f"ParticleVTKHDFWriter: extra field {name!r} has shape {value.shape}, "
-                    f"expected ({n}, ...)"
-                )
-            fields[name] = ("Point", value)
+        values, error = particle_field_values(particles, self.fields, extra, "ParticleVTKHDFWriter")
         _raise_on_any_rank(series.comm, error)
-        data = series.agree(fields)
+        data = series.agree({name: ("Point", v) for name, v in values.items()})
         comm = series.comm
         counts = comm.allgather(n)
         start, total = sum(counts[: comm.rank]), sum(counts)
@@ -378,71 +364,6 @@ _TOPOLOGIES = ("Vertices", "Lines", "Polygons", "Strips")
 _VTK_TETRA = 10
 
 
-def _is_dg0(V: dolfinx.fem.FunctionSpace) -> bool:
-    element = V.element.basix_element
-    return element.discontinuous and element.degree == 0
-
-
-class _ChildMesh:
-    """The mesh of the 8 linear children of each parent, its nodes those of P1-iso-P2.
-
-    Rows are the owned iso nodes of each rank in rank order (the global numbering of the iso
-    space's index map) and the children of the owned parents, 8 per parent in order.
-    """
-
-    def __init__(self, msh: dolfinx.mesh.Mesh):
-        self.msh = msh
-        element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1)
-        self.S = dolfinx.fem.functionspace(msh, element)
-        imap = self.S.dofmap.index_map
-        self.num_nodes = imap.size_local
-        self.node_start = imap.local_range[0]
-        self.num_global_nodes = imap.size_global
-        self.num_parents = msh.topology.index_map(msh.topology.dim).size_local
-        nodes = self.S.dofmap.list[: self.num_parents][:, CHILD_NODES].reshape(-1, 4)
-        self.connectivity = imap.local_to_global(nodes.ravel().astype(np.int32))
-        self._iso: dict[tuple[int, ...], dolfinx.fem.Function] = {}
-        self._maps: dict[int, tuple[dolfinx.fem.FunctionSpace, np.ndarray]] = {}
-
-    def points(self) -> np.ndarray:
-        """The owned nodes, ``shape=(num_nodes, 3)``."""
-        return self.S.tabulate_dof_coordinates()[: self.num_nodes]
-
-    def _node_map(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
-        """The (block) dof of ``V`` at each owned node (both spaces nodal at the iso nodes)."""
-        cached = self._maps.get(id(V))
-        if cached is None or cached[0] is not V:
-            imap = self.S.dofmap.index_map
-            dof = np.empty(imap.size_local + imap.num_ghosts, dtype=np.int32)
-            dof[self.S.dofmap.list] = V.dofmap.list
-            cached = self._maps[id(V)] = (V, dof[: self.num_nodes])
-        return cached[1]
-
-    def node_values(self, u: dolfinx.fem.Function) -> np.ndarray:
-        """A continuous ``u`` at the owned nodes (interpolated into iso first if it is not)."""
-        V = u.function_space
-        shape = tuple(V.value_shape)
-        if V.element.basix_element.family != basix.ElementFamily.iso:
-            if shape not in self._iso:
-                element = basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1, shape=shape)
-                self._iso[shape] = dolfinx.fem.Function(
-                    dolfinx.fem.functionspace(self.msh, element)
-                )
-            w = self._iso[shape]
-            w.interpolate(u)
-            u, V = w, w.function_space
-        u.x.scatter_forward()
-        values = u.x.array.real.reshape(-1, V.dofmap.bs)[self._node_map(V)]
-        return values.reshape(-1, *shape)
-
-    def child_values(self, u: dolfinx.fem.Function) -> np.ndarray:
-        """A DG0 ``u`` on each child of the owned parents (the parent's value, 8 times)."""
-        V = u.function_space
-        u.x.scatter_forward()
-        values = u.x.array.real.reshape(-1, V.dofmap.bs)[V.dofmap.list[: self.num_parents, 0]]
-        return np.repeat(values.reshape(-1, *V.value_shape), 8, axis=0)
-
-
 class MeshVTKHDFWriter(_SeriesWriter):
     """Fields on the mesh of children as a VTKHDF UnstructuredGrid time series.
 
@@ -470,7 +391,7 @@ class MeshVTKHDFWriter(_SeriesWriter):
         self.msh = msh
         self.moving = moving
         self._series = _Series(msh.comm, filename, "MeshVTKHDFWriter", "UnstructuredGrid")
-        self._grid = _ChildMesh(msh)
+        self._grid = ChildMesh(msh)
 
     def write(
         self,
@@ -509,7 +430,7 @@ class MeshVTKHDFWriter(_SeriesWriter):
         for u in functions:
             if u.function_space.mesh is not self.msh:
                 raise ValueError(f"MeshVTKHDFWriter: function {u.name!r} is on another mesh")
-            if _is_dg0(u.function_space):
+            if is_dg0(u.function_space):
                 fields[u.name] = ("Cell", grid.child_values(u))
             else:
                 fields[u.name] = ("Point", grid.node_values(u))
