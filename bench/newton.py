@@ -80,8 +80,8 @@ from fenicsx_mpm import (
     HenckyVonMises,
     MPMProblem,
     RigidRotation,
-    rotation_matrix,
 )
+from fenicsx_mpm.boundary import rotation_matrix
 from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS, ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh

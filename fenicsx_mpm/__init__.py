@@ -10,6 +10,8 @@ update (:mod:`materials`) → assembly (:mod:`forms`) → Newton (:mod:`problem`
 solves in :mod:`linear_solver`) → particle update → output (:mod:`projection`, :mod:`io`).
 """
 
+import importlib
+import warnings
 from importlib.metadata import PackageNotFoundError, version
 
 # mpi4py must be imported before dolfinx: with the PyPI DOLFINx wheel the
@@ -22,31 +24,19 @@ from fenicsx_mpm.boundary import (
     fixed,
     prescribed,
     prescribed_displacement,
+    prescribed_motion,
     prescribed_rotation,
-    rotation_matrix,
 )
 from fenicsx_mpm.checkpoint import CheckpointError
+from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.generation import create_particles, particle_rule
 from fenicsx_mpm.io import MeshWriter, ParticleWriter
-from fenicsx_mpm.materials import (
-    ConstitutiveUpdate,
-    HenckyElastic,
-    HenckyVonMises,
-    LinearElastic,
-    Material,
-)
-from fenicsx_mpm.migration import LostParticlesError, migrate_particles
-from fenicsx_mpm.motion import RigidRotation
+from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic, Material
+from fenicsx_mpm.migration import LostParticlesError
+from fenicsx_mpm.motion import GridMotion, RigidBodyMotion, RigidGrid, RigidRotation, ZonedGrid
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem, NewtonHistory, StepResult
 from fenicsx_mpm.projection import project_dg0, project_p1
-from fenicsx_mpm.search import (
-    RigidMotion,
-    SearchResult,
-    WalkingSearch,
-    build_neighbour_table,
-    create_search,
-)
 
 try:
     __version__ = version("fenicsx_mpm")
@@ -55,9 +45,9 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 __all__ = [
     "CheckpointError",
-    "ConstitutiveUpdate",
     "ConvergenceError",
     "DisplacementBC",
+    "GridMotion",
     "HenckyElastic",
     "HenckyVonMises",
     "LinearElastic",
@@ -68,24 +58,45 @@ __all__ = [
     "NewtonHistory",
     "ParticleSet",
     "ParticleWriter",
-    "RigidMotion",
+    "RigidBodyMotion",
+    "RigidGrid",
     "RigidRotation",
-    "SearchResult",
     "StepResult",
-    "WalkingSearch",
+    "ZonedGrid",
     "__version__",
-    "build_neighbour_table",
     "checkpoint",
     "create_particles",
-    "create_search",
+    "displacement_space",
     "fixed",
     "meshes",
-    "migrate_particles",
     "particle_rule",
     "prescribed",
     "prescribed_displacement",
+    "prescribed_motion",
     "prescribed_rotation",
     "project_dg0",
     "project_p1",
-    "rotation_matrix",
 ]
+
+# Internals that were once exported here: still importable, from their modules preferably.
+_MOVED = {
+    "ConstitutiveUpdate": "fenicsx_mpm.materials",
+    "RigidMotion": "fenicsx_mpm.search",
+    "SearchResult": "fenicsx_mpm.search",
+    "WalkingSearch": "fenicsx_mpm.search",
+    "build_neighbour_table": "fenicsx_mpm.search",
+    "create_search": "fenicsx_mpm.search",
+    "migrate_particles": "fenicsx_mpm.migration",
+    "rotation_matrix": "fenicsx_mpm.boundary",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        warnings.warn(
+            f"fenicsx_mpm.{name} is deprecated: import it from {_MOVED[name]}",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module 'fenicsx_mpm' has no attribute {name!r}")

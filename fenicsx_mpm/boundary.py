@@ -4,19 +4,25 @@ A :class:`DisplacementBC` constrains chosen components of the P1-iso-P2
 displacement increment at the nodes of a set of boundary facets. Its
 ``increment(x, fraction)`` gives the increment of a (part of a) load step at
 the nodes' positions at the start of the step: zero for fixed supports and
-rollers, a constant for a moved face, a rigid rotation for a vane blade.
-Reactions and torques are read from the out-of-balance force at these nodes.
+rollers, a constant for a moved face, a rigid rotation for a vane blade, the
+exact finite rigid motion of a structure (:func:`prescribed_motion`, driven by a
+:class:`~fenicsx_mpm.motion.RigidBodyMotion` that can drive the grid too).
+
+Every condition reports, from the out-of-balance force at its nodes, its
+resultant force and its moment about its reference point (the structure's
+current centre, the rotation centre, a point given as ``moment_point``, or the
+origin), and conditions with an axis the torque about it and the axial force.
 """
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 import dolfinx
 import dolfinx.fem
 
-from fenicsx_mpm.motion import check_vector, is_finite_number
+from fenicsx_mpm.motion import RigidBodyMotion, check_vector, is_finite_number
 from fenicsx_mpm.search import RigidMotion
 
 __all__ = [
@@ -24,6 +30,7 @@ __all__ = [
     "fixed",
     "prescribed",
     "prescribed_displacement",
+    "prescribed_motion",
     "prescribed_rotation",
     "rotation_matrix",
 ]
@@ -48,6 +55,10 @@ class DisplacementBC:
             of a load step at node positions ``x`` (``shape=(m, 3)``) at the start of the step.
         axis: Axis of a rotation, for the torque; ``None`` otherwise.
         centre: A point on that axis.
+        body: The structure whose motion the nodes follow, or ``None``; its current
+            centre is the reference point of the moment.
+        moment_point: The point the moment is taken about, if given (otherwise the
+            body's current centre, ``centre``, or the origin), ``shape=(3,)``.
     """
 
     name: str
@@ -56,6 +67,20 @@ class DisplacementBC:
     increment: Increment
     axis: np.ndarray | None = None
     centre: np.ndarray | None = None
+    body: RigidBodyMotion | None = None
+    moment_point: np.ndarray | None = None
+
+    def reference_point(self) -> np.ndarray:
+        """The point the moment is taken about, now, ``shape=(3,)``."""
+        if self.moment_point is not None:
+            return self.moment_point
+        if self.body is not None:
+            return self.body.current_centre
+        return np.zeros(3) if self.centre is None else self.centre
+
+    def on_nodes(self, nodes: np.ndarray) -> "DisplacementBC":
+        """The same condition on another node set (e.g. with ghost copies added)."""
+        return replace(self, nodes=nodes)
 
     @property
     def dofs(self) -> np.ndarray:
@@ -96,6 +121,12 @@ def _nodes_on_facets(V: dolfinx.fem.FunctionSpace, facets: np.ndarray, name: str
     return dolfinx.fem.locate_dofs_topological(V, fdim, f.astype(np.int32))
 
 
+def _point(point: Sequence[float] | None, name: str) -> np.ndarray | None:
+    if point is None:
+        return None
+    return check_vector(point, f"boundary condition {name!r}: moment_point")
+
+
 def _check_components(components: Sequence[int], name: str) -> tuple[int, ...]:
     try:
         comps = tuple(sorted(set(int(c) for c in components)))
@@ -115,6 +146,7 @@ def fixed(
     *,
     components: Sequence[int] = (0, 1, 2),
     name: str = "fixed",
+    moment_point: Sequence[float] | None = None,
 ) -> DisplacementBC:
     """Zero increments (a fixed support; one or two components make a roller)."""
     return DisplacementBC(
@@ -122,6 +154,7 @@ def fixed(
         _nodes_on_facets(V, facets, name),
         _check_components(components, name),
         lambda x, s: 0.0,
+        moment_point=_point(moment_point, name),
     )
 
 
@@ -132,6 +165,7 @@ def prescribed(
     *,
     components: Sequence[int] = (0, 1, 2),
     name: str = "prescribed",
+    moment_point: Sequence[float] | None = None,
 ) -> DisplacementBC:
     """A general prescribed increment ``increment(x, fraction) -> shape=(m, 3)`` at the nodes.
 
@@ -144,7 +178,11 @@ def prescribed(
             f"fraction), got {increment!r}"
         )
     return DisplacementBC(
-        name, _nodes_on_facets(V, facets, name), _check_components(components, name), increment
+        name,
+        _nodes_on_facets(V, facets, name),
+        _check_components(components, name),
+        increment,
+        moment_point=_point(moment_point, name),
     )
 
 
@@ -155,6 +193,7 @@ def prescribed_displacement(
     *,
     components: Sequence[int] = (0, 1, 2),
     name: str = "prescribed",
+    moment_point: Sequence[float] | None = None,
 ) -> DisplacementBC:
     """A uniform increment per load step (``shape=(3,)``) on the constrained components."""
     inc = check_vector(increment_per_step, f"boundary condition {name!r}: increment_per_step")
@@ -163,6 +202,7 @@ def prescribed_displacement(
         _nodes_on_facets(V, facets, name),
         _check_components(components, name),
         lambda x, s: s * inc,
+        moment_point=_point(moment_point, name),
     )
 
 
@@ -188,3 +228,38 @@ def prescribed_rotation(
         return (x - c) @ R.T + c - x
 
     return DisplacementBC(name, _nodes_on_facets(V, facets, name), (0, 1, 2), increment, a, c)
+
+
+def prescribed_motion(
+    V: dolfinx.fem.FunctionSpace,
+    facets: np.ndarray,
+    body: RigidBodyMotion,
+    *,
+    name: str = "structure",
+) -> DisplacementBC:
+    """The nodes move with a rigid structure (all components): a rough surface.
+
+    The increment is the exact finite rigid motion of the (sub)step (rotation about the
+    structure's current axis and translation, :meth:`RigidBodyMotion.increment`), not its
+    linearisation. Give the same ``body`` to the grid (:class:`~fenicsx_mpm.motion.RigidGrid`
+    or :class:`~fenicsx_mpm.motion.ZonedGrid`) to move the mesh with the structure; change
+    its ``angle_per_step`` and ``translation_per_step`` between steps to change both. The
+    moment is reported about the structure's current centre, the torque and axial force
+    about its axis.
+
+    Raises:
+        ValueError: If ``body`` is not a :class:`~fenicsx_mpm.motion.RigidBodyMotion`.
+    """
+    if not isinstance(body, RigidBodyMotion):
+        raise ValueError(
+            f"boundary condition {name!r}: body must be a RigidBodyMotion, got {body!r}"
+        )
+    return DisplacementBC(
+        name,
+        _nodes_on_facets(V, facets, name),
+        (0, 1, 2),
+        body.increment,
+        axis=body.axis,
+        centre=body.centre,
+        body=body,
+    )

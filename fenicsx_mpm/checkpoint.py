@@ -2,8 +2,9 @@
 
 A checkpoint is a folder holding
 
-* ``manifest.json``: the format and version, the step counter, the grid's rotation angle
-  and last turn, the Newton, solver and material settings, the boundary conditions'
+* ``manifest.json``: the format and version, the step counter, the state of the grid motion
+  and of the moving structures (rotation angle, translation) and the grid's last turn, the
+  Newton, solver and material settings, the boundary conditions'
   fingerprints, an identity of the mesh, the names, sizes and SHA-256 digests of the data
   files, and the caller's ``user_data`` (e.g. a demo's step history);
 * ``state-<step>-<token>-rank<r>.npz``, one per rank: every particle field (global ids
@@ -56,7 +57,6 @@ import basix
 import dolfinx
 
 from fenicsx_mpm.io import check_writable_folder
-from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.particles import ParticleSet
 
 __all__ = [
@@ -75,7 +75,7 @@ __all__ = [
 
 FORMAT = "fenicsx_mpm-checkpoint"
 """The ``format`` entry of a manifest."""
-VERSION = 1
+VERSION = 2
 """The version of the layout written."""
 MANIFEST = "manifest.json"
 """The manifest's file name in a checkpoint folder."""
@@ -196,15 +196,21 @@ def _material(m) -> dict[str, Any]:
 
 
 def _motion(prob) -> dict[str, Any]:
-    m = prob.motion
-    if isinstance(m, RigidRotation):
-        return {
-            "kind": "rotation",
-            "axis": [float(v) for v in m.axis],
-            "centre": [float(v) for v in m.centre],
-            "angle_per_step": float(m.angle_per_step),
-        }
-    return {"kind": str(m)}
+    return prob.motion.settings()
+
+
+def _motion_state(prob) -> dict[str, Any]:
+    """The grid motion's state and every moving structure's (in the order of ``bodies()``)."""
+    return {
+        "grid": prob.motion.state(),
+        "bodies": [b.state() for b in prob.bodies()],
+    }
+
+
+def _set_motion_state(prob, state: dict[str, Any]) -> None:
+    prob.motion.set_state(state["grid"])
+    for body, s in zip(prob.bodies(), state["bodies"], strict=True):
+        body.set_state(s)
 
 
 def _solver(prob) -> dict[str, Any]:
@@ -230,6 +236,7 @@ def _settings(prob) -> dict[str, Any]:
         "gravity": None if prob.gravity is None else [float(g) for g in prob.gravity],
         "materials": {str(k): _material(m) for k, m in sorted(prob.materials.items())},
         "motion": _motion(prob),
+        "structures": [b.settings() for b in prob.bodies()],
         "solver": _solver(prob),
     }
 
@@ -389,7 +396,8 @@ def write_checkpoint(prob, folder: str | Path, *, user_data: Any = None) -> Path
                 "step": step,
                 "ranks": comm.size,
                 "num_particles": int(num_particles),
-                "angle": float(motion.angle) if isinstance(motion, RigidRotation) else None,
+                "angle": float(motion.angle) if hasattr(motion, "angle") else None,
+                "motion_state": _motion_state(prob),
                 "last_grid_rotation": None
                 if prob._last_grid_rotation is None
                 else np.asarray(prob._last_grid_rotation).tolist(),
@@ -597,9 +605,13 @@ def restore_checkpoint(prob, folder: str | Path) -> Any:
         for name in ("last_increment", "last_out_of_balance")
     }
 
-    # The boundary conditions must prescribe what they did, on the restored grid.
+    # The boundary conditions must prescribe what they did, on the restored grid with the
+    # structures where they were (a structure's increment turns about its current axis).
     grid = prob._X_nodes + Ug
+    before = _motion_state(prob)
+    _set_motion_state(prob, manifest["motion_state"])
     if diff := _bc_differences(manifest["bcs"], _bc_fingerprints(prob, keys, grid)):
+        _set_motion_state(prob, before)
         raise CheckpointError(f"{where}: {'; '.join(diff)}")
 
     # Everything is checked: take the state.
@@ -610,8 +622,6 @@ def restore_checkpoint(prob, folder: str | Path) -> Any:
     rotation = manifest["last_grid_rotation"]
     prob._last_grid_rotation = None if rotation is None else np.asarray(rotation, np.float64)
     prob.step_index = int(manifest["step"])
-    if isinstance(prob.motion, RigidRotation):
-        prob.motion.angle = float(manifest["angle"])
     lost, counts = parts[0]["lost_gids"], parts[0]["lost_counts"]
     prob.lost_gids = np.split(lost, np.cumsum(counts)[:-1]) if counts.size else []
     return manifest["user_data"]

@@ -41,7 +41,14 @@ import ufl
 
 from fenicsx_mpm.subdivision import child_quadrature
 
-__all__ = ["ACTIVE", "StepForms", "create_step_forms", "iso_element"]
+__all__ = [
+    "ACTIVE",
+    "StepForms",
+    "check_displacement_space",
+    "create_step_forms",
+    "displacement_space",
+    "iso_element",
+]
 
 ACTIVE = 1
 """Subdomain id of the active parent cells (those holding particles) in every form."""
@@ -50,6 +57,29 @@ ACTIVE = 1
 def iso_element() -> basix.ufl._ElementBase:
     """The vector P1-iso-P2 element: 10 nodes per parent, linear on each of its 8 children."""
     return basix.ufl.element(basix.ElementFamily.iso, "tetrahedron", 1, shape=(3,))
+
+
+def displacement_space(msh: dolfinx.mesh.Mesh) -> dolfinx.fem.FunctionSpace:
+    """The displacement space of a mesh of P2 parents: vector P1-iso-P2.
+
+    Build it first, as in DOLFINx, to make boundary conditions before the problem and pass
+    it as ``MPMProblem(..., V=V, bcs=...)``.
+    """
+    return dolfinx.fem.functionspace(msh, iso_element())
+
+
+def check_displacement_space(V: dolfinx.fem.FunctionSpace, msh: dolfinx.mesh.Mesh) -> None:
+    """Refuse a space that is not the vector P1-iso-P2 space of ``msh``.
+
+    Raises:
+        ValueError: Naming what differs.
+    """
+    if V.mesh is not msh:
+        raise ValueError("V must be a space on the problem's mesh (displacement_space(msh))")
+    if V.ufl_element() != iso_element():
+        raise ValueError(
+            f"V must be the vector P1-iso-P2 space (displacement_space(msh)), got {V.ufl_element()}"
+        )
 
 
 @dataclass
@@ -109,6 +139,7 @@ def create_step_forms(
     *,
     fbar: bool,
     small_strain: bool = False,
+    V: dolfinx.fem.FunctionSpace | None = None,
     form_compiler_options: dict | None = None,
     jit_options: dict | None = None,
 ) -> StepForms:
@@ -118,6 +149,7 @@ def create_step_forms(
         msh: Mesh of P2 parents (affine tetrahedra).
         fbar: Use the F̄-patch formulation (else the unmodified F).
         small_strain: Linearised kinematics (for comparisons with plain FE).
+        V: The displacement space (:func:`displacement_space`), built here if not given.
         form_compiler_options: Passed to FFCx.
         jit_options: Passed to the JIT compiler.
 
@@ -130,7 +162,9 @@ def create_step_forms(
     if fbar and small_strain:
         raise ValueError("the F̄-patch formulation needs finite-strain kinematics")
     pts, wts = child_quadrature()
-    V = dolfinx.fem.functionspace(msh, iso_element())
+    if V is None:
+        V = displacement_space(msh)
+    check_displacement_space(V, msh)
     quad = {"points": pts, "weights": wts}
     QT = dolfinx.fem.functionspace(
         msh, basix.ufl.quadrature_element("tetrahedron", value_shape=(3, 3), **quad)

@@ -15,6 +15,7 @@ Particles in no cell of any rank are *lost*: the caller chooses to raise,
 drop or keep them (``on_lost``).
 """
 
+from collections.abc import Callable
 from typing import Literal
 
 from mpi4py import MPI
@@ -109,6 +110,7 @@ def migrate_particles(
     result: SearchResult | np.ndarray | None = None,
     *,
     motion: RigidMotion | None = None,
+    to_mesh: Callable[[np.ndarray], np.ndarray] | None = None,
     on_lost: Literal["raise", "drop", "keep"] = "raise",
 ) -> ParticleSet:
     """Move every particle to the rank owning the cell that contains it.
@@ -126,6 +128,8 @@ def migrate_particles(
             (``shape=(n,)``, ``-1`` for none); ``None`` uses ``particles.cell``.
         motion: The mesh's current rigid motion, if any (positions are
             mapped to the mesh's own frame to find owners).
+        to_mesh: Or, for any grid motion, the map from current positions to the
+            initial mesh (:attr:`fenicsx_mpm.motion.GridStep.to_mesh`).
         on_lost: What to do with particles in no cell on any rank: raise
             :class:`LostParticlesError` (on every rank, naming their global
             ids), drop them, or keep them on their rank with ``cell == -1``.
@@ -171,7 +175,9 @@ def migrate_particles(
 
     # Particles off the local mesh: ask DOLFINx which rank holds them.
     missing = np.flatnonzero(cell < 0)
-    X = particles.x if motion is None else motion.to_mesh_frame(particles.x)
+    if to_mesh is None and motion is not None:
+        to_mesh = motion.to_mesh_frame
+    X = particles.x if to_mesh is None else to_mesh(particles.x)
     X = np.ascontiguousarray(X, dtype=np.float64)
     ownership = dolfinx.geometry.determine_point_ownership(msh, X[missing], 0.0)
     owner = np.asarray(ownership.src_owner, dtype=np.int32)

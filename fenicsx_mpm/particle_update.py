@@ -5,7 +5,8 @@ mesh are found (and reported, or dropped) before any particle field is overwritt
 """
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 from mpi4py import MPI
 
@@ -14,10 +15,29 @@ import numpy as np
 from fenicsx_mpm.boundary import DisplacementBC
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.search import RigidMotion
 from fenicsx_mpm.subdivision import locate_child
 
-__all__ = ["boundary_reactions", "update_particles"]
+__all__ = ["Resultants", "boundary_reactions", "patch_volumetric_state", "update_particles"]
+
+
+@dataclass
+class Resultants:
+    """What each boundary condition carries, by name (the same on every rank).
+
+    Attributes:
+        forces: Resultant force (the reaction on the condition), ``shape=(3,)``.
+        moments: Moment about the condition's reference point
+            (:meth:`~fenicsx_mpm.boundary.DisplacementBC.reference_point`), ``shape=(3,)``.
+        points: That reference point, ``shape=(3,)``.
+        torques: For conditions with an axis, the moment's component along it.
+        axial_forces: For conditions with an axis, the force's component along it.
+    """
+
+    forces: dict[str, np.ndarray] = field(default_factory=dict)
+    moments: dict[str, np.ndarray] = field(default_factory=dict)
+    points: dict[str, np.ndarray] = field(default_factory=dict)
+    torques: dict[str, float] = field(default_factory=dict)
+    axial_forces: dict[str, float] = field(default_factory=dict)
 
 
 def boundary_reactions(
@@ -26,8 +46,8 @@ def boundary_reactions(
     x_nodes: np.ndarray,
     num_owned_nodes: int,
     comm: MPI.Comm,
-) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    """Reaction force on every boundary condition, and torque on every rotation condition.
+) -> Resultants:
+    """Resultant force and moment on every boundary condition, torque about every axis.
 
     Args:
         bcs: The boundary conditions.
@@ -37,18 +57,22 @@ def boundary_reactions(
         comm: Communicator.
 
     Returns:
-        ``(reactions, torques)`` by condition name.
+        The resultants by condition name.
     """
     rn = force.reshape(-1, 3)
-    reactions, torques = {}, {}
+    out = Resultants()
     for bc in bcs:
         nodes = bc.nodes[bc.nodes < num_owned_nodes]
-        reactions[bc.name] = comm.allreduce(rn[nodes].sum(axis=0), op=MPI.SUM)
+        point = bc.reference_point()
+        f = rn[nodes]
+        local = np.concatenate([f.sum(axis=0), np.cross(x_nodes[nodes] - point, f).sum(axis=0)])
+        total = comm.allreduce(local, op=MPI.SUM)
+        out.forces[bc.name], out.moments[bc.name] = total[:3], total[3:]
+        out.points[bc.name] = np.array(point, dtype=np.float64)
         if bc.axis is not None:
-            arm = x_nodes[nodes] - bc.centre
-            torque = float(np.sum(np.cross(arm, rn[nodes]) @ bc.axis))
-            torques[bc.name] = comm.allreduce(torque, op=MPI.SUM)
-    return reactions, torques
+            out.torques[bc.name] = float(total[3:] @ bc.axis)
+            out.axial_forces[bc.name] = float(total[:3] @ bc.axis)
+    return out
 
 
 def update_particles(
@@ -57,7 +81,7 @@ def update_particles(
     displacement: np.ndarray,
     *,
     search,
-    frame: RigidMotion | None,
+    to_mesh: Callable[[np.ndarray], np.ndarray] | None,
     on_lost: str,
     comm: MPI.Comm,
     timings,
@@ -68,10 +92,11 @@ def update_particles(
         p: Particles at the start of the step (updated in place, or a subset returned).
         state: Converged update in particle order: ``tau``, ``be``, ``eps_p``, ``dFp`` (ΔF̄).
         displacement: Increment at the particles, ``shape=(n, 3)``.
-        search: Locator with ``locate(x, cells)``, or ``None`` for a grid that follows the
-            body (particles keep their cell and reference coordinates).
-        frame: The grid's rigid motion at the end of the step (search in its frame), or
-            ``None``.
+        search: Locator with ``locate(x, cells)`` walking in the initial mesh, or ``None``
+            for a grid that follows the body (particles keep their cell and reference
+            coordinates).
+        to_mesh: Maps current positions at the end of the step to the initial mesh (the
+            grid motion's inverse map); ``None`` with ``search=None``.
         on_lost: ``"raise"`` or ``"drop"`` for particles that left the mesh.
         comm: Communicator.
         timings: Where the search time is added.
@@ -90,7 +115,7 @@ def update_particles(
     result, dropped = None, None
     if search is not None:
         with timings.measure("search"):
-            result = search.locate(x_new if frame is None else frame.to_mesh_frame(x_new), p.cell)
+            result = search.locate(to_mesh(x_new), p.cell)
         lost[result.lost] = True
         nlost = comm.allreduce(int(lost.sum()), op=MPI.SUM)
         if nlost and on_lost == "raise":  # before anything is committed

@@ -18,7 +18,7 @@ One load step of implicit quasi-static MPM:
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,15 +30,20 @@ import numpy as np
 import dolfinx
 import dolfinx.la
 
-from fenicsx_mpm.boundary import DisplacementBC, rotation_matrix
+from fenicsx_mpm.boundary import DisplacementBC
 from fenicsx_mpm.checkpoint import restore_checkpoint, write_checkpoint
 from fenicsx_mpm.forms import StepForms, create_step_forms
 from fenicsx_mpm.linear_solver import FreeDofSolver
 from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
-from fenicsx_mpm.motion import MeshMotion, RigidRotation, as_mesh_motion, check_vector
+from fenicsx_mpm.motion import MeshMotion, RigidBodyMotion, as_mesh_motion, check_vector
 from fenicsx_mpm.newton import NewtonHistory, NewtonOptions, solve_increment
-from fenicsx_mpm.particle_update import boundary_reactions, patch_volumetric_state, update_particles
+from fenicsx_mpm.particle_update import (
+    Resultants,
+    boundary_reactions,
+    patch_volumetric_state,
+    update_particles,
+)
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.search import create_search
 from fenicsx_mpm.step_assembly import StepFailure, StepSystem
@@ -92,12 +97,19 @@ class StepResult:
     Attributes:
         step: Index of the step (from 1).
         attempts: Newton history of every attempt, converged or not, in order.
-        reactions: Reaction force (``shape=(3,)``) on each boundary condition, by name.
-        torques: Torque about its axis on each rotation boundary condition, by name.
+        reactions: Resultant force (``shape=(3,)``) on each boundary condition, by name.
+        torques: Torque about its axis on each boundary condition with an axis (a rotation,
+            a moving structure), by name.
         cuts: How many times the step was halved.
         wall_time: Seconds the step took.
         particles_crossed: Particles (all ranks) whose cell changed, summed over the
             converged parts of the step; 0 for a grid that follows the body.
+        moments: Moment (``shape=(3,)``) of each boundary condition's reactions about its
+            reference point (:meth:`~fenicsx_mpm.boundary.DisplacementBC.reference_point`:
+            a structure's current centre, a rotation's centre, the given ``moment_point``
+            or the origin), at the end of the step, by name.
+        moment_points: Those reference points, by name.
+        axial_forces: The force along its axis of each condition with an axis, by name.
     """
 
     step: int
@@ -107,6 +119,19 @@ class StepResult:
     cuts: int
     wall_time: float = 0.0
     particles_crossed: int = 0
+    moments: dict[str, np.ndarray] = field(default_factory=dict)
+    moment_points: dict[str, np.ndarray] = field(default_factory=dict)
+    axial_forces: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def forces(self) -> dict[str, np.ndarray]:
+        """Resultant force on each boundary condition (the same as :attr:`reactions`)."""
+        return self.reactions
+
+    def moment_about(self, name: str, point: Sequence[float]) -> np.ndarray:
+        """Moment of condition ``name``'s reactions about another ``point``, ``shape=(3,)``."""
+        arm = self.moment_points[name] - np.asarray(point, dtype=np.float64)
+        return self.moments[name] + np.cross(arm, self.reactions[name])
 
     @property
     def iterations(self) -> int:
@@ -138,7 +163,9 @@ class MPMProblem:
         material: A material, or a dict from material id to material.
         bcs: Displacement boundary conditions (see :mod:`fenicsx_mpm.boundary`).
         formulation: ``"F"`` (standard) or ``"Fbar"`` (F̄-patch).
-        mesh_motion: ``"reset"``, ``"follow"`` or a :class:`~fenicsx_mpm.motion.RigidRotation`.
+        mesh_motion: ``"reset"``, ``"follow"`` or a :class:`~fenicsx_mpm.motion.GridMotion`
+            (:class:`~fenicsx_mpm.motion.RigidRotation`, :class:`~fenicsx_mpm.motion.RigidGrid`,
+            :class:`~fenicsx_mpm.motion.ZonedGrid`).
         gravity: Body force per unit mass, ``shape=(3,)``, or ``None``.
         petsc_options: PETSc options of the linear solver (default: MUMPS LU up to
             :data:`~fenicsx_mpm.linear_solver.DIRECT_MAX_DOFS` DOFs, GMRES + GAMG above).
@@ -162,6 +189,8 @@ class MPMProblem:
             would count a parent's empty part as material.
         search: Particle locator with ``locate(x, cells)`` (default: the walking search).
         on_lost: ``"raise"`` or ``"drop"`` (with a warning) for particles leaving the mesh.
+        V: The displacement space (:func:`~fenicsx_mpm.forms.displacement_space`), so that
+            ``bcs`` can be built on it before the problem; built here if not given.
         form_compiler_options: Passed to FFCx.
         jit_options: Passed to the JIT compiler.
 
@@ -198,6 +227,7 @@ class MPMProblem:
         integration: str = "particles",
         search=None,
         on_lost: str = "raise",
+        V: dolfinx.fem.FunctionSpace | None = None,
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
     ):
@@ -261,6 +291,7 @@ class MPMProblem:
             msh,
             fbar=formulation == "Fbar",
             small_strain=self.small_strain,
+            V=V,
             form_compiler_options=form_compiler_options,
             jit_options=jit_options,
         )
@@ -272,13 +303,14 @@ class MPMProblem:
         ncells = msh.topology.index_map(3).size_local
         x = msh.geometry.x[msh.geometry.dofmaps[0][:ncells]]
         self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
+        self.motion.bind(msh, self._X_nodes)
         self.set_bcs(bcs)
 
         self.linear_solver = FreeDofSolver(
             self.comm, petsc_options, petsc_options_prefix, 3 * imap.size_global
         )
 
-        if search is None and self.motion != "follow":
+        if search is None and self.motion.locates_particles:
             search = create_search(msh)
         self.search = search
         self.particles = particles
@@ -319,8 +351,7 @@ class MPMProblem:
         marker.array[bc.nodes] = 1
         marker.scatter_reverse(dolfinx.la.InsertMode.add)
         marker.scatter_forward()
-        nodes = np.flatnonzero(marker.array > 0).astype(np.int32)
-        return DisplacementBC(bc.name, nodes, bc.components, bc.increment, bc.axis, bc.centre)
+        return bc.on_nodes(np.flatnonzero(marker.array > 0).astype(np.int32))
 
     # ------------------------------------------------------------------ public API
     def set_bcs(self, bcs: Sequence[DisplacementBC]) -> None:
@@ -368,6 +399,17 @@ class MPMProblem:
         self._bc_dofs = (
             np.concatenate([bc.dofs for bc in self.bcs]) if self.bcs else np.zeros(0, np.int64)
         )
+
+    def bodies(self) -> list[RigidBodyMotion]:
+        """The moving structures of the problem (of the grid motion and the conditions).
+
+        Each is advanced once per converged (sub)step, however many objects refer to it.
+        """
+        out: list[RigidBodyMotion] = []
+        for body in [*self.motion.bodies(), *(bc.body for bc in self.bcs)]:
+            if body is not None and all(body is not b for b in out):
+                out.append(body)
+        return out
 
     def checkpoint(self, path: str | Path, *, user_data: Any = None) -> Path:
         """Write the full state to the checkpoint folder ``path``, atomically (collective).
@@ -431,9 +473,10 @@ class MPMProblem:
                 problem is left in its last converged state.
         """
         start = time.perf_counter()
+        self.motion.check_step(1.0)  # a grid that cannot take the step: refused before work
         self.step_index += 1
         attempts: list[NewtonHistory] = []
-        out: dict = {"reactions": {}, "torques": {}, "cuts": 0, "crossed": 0}
+        out: dict = {"resultants": Resultants(), "cuts": 0, "crossed": 0}
         saved = self._save()
         try:
             self._advance(1.0, 0, attempts, out)
@@ -450,14 +493,18 @@ class MPMProblem:
             ) from None
         wall = time.perf_counter() - start
         self.timings["step"] += wall
+        res = out["resultants"]
         return StepResult(
             self.step_index,
             attempts,
-            out["reactions"],
-            out["torques"],
+            res.forces,
+            res.torques,
             out["cuts"],
             wall,
             out["crossed"],
+            res.moments,
+            res.points,
+            res.axial_forces,
         )
 
     def solve(
@@ -492,20 +539,21 @@ class MPMProblem:
 
     # ------------------------------------------------------------------ the load step
     def _save(self):
-        motion = self.motion.angle if isinstance(self.motion, RigidRotation) else None
         return (
             self.particles.copy(),
             self.forms.Ug.x.array.copy(),
-            motion,
+            self.motion.state(),
+            [(b, b.state()) for b in self.bodies()],
             self.last_increment,
             self._last_grid_rotation,
         )
 
     def _restore(self, saved) -> None:
-        self.particles, ug, motion, self.last_increment, self._last_grid_rotation = saved
+        self.particles, ug, motion, bodies, self.last_increment, self._last_grid_rotation = saved
         self.forms.Ug.x.array[:] = ug
-        if isinstance(self.motion, RigidRotation):
-            self.motion.angle = motion
+        self.motion.set_state(motion)
+        for body, state in bodies:
+            body.set_state(state)
         self.step_index -= 1
 
     def _advance(self, fraction: float, depth: int, attempts: list, out: dict) -> None:
@@ -607,23 +655,17 @@ class MPMProblem:
         """Take the converged increment: reactions, particle state, positions, grid."""
         sf, p = self.forms, self.particles
         du = sf.du.x.array.reshape(-1, 3)
+        grid = self.motion.step(self._X_nodes, sf.Ug.x.array, sf.du.x.array, fraction)
         with self.timings.measure("particle_update"):
-            x_end_nodes = self.grid_nodes + du
-            out["reactions"], out["torques"] = boundary_reactions(
-                self.bcs, system.r, x_end_nodes, self._num_owned_nodes, self.comm
-            )
-            frame, angle = None, None
-            if isinstance(self.motion, RigidRotation):
-                angle = self.motion.angle + fraction * self.motion.angle_per_step
-                frame = self.motion.frame(angle)
+            x_end_nodes = self.grid_nodes + du  # where the material at the nodes went
             displacement = np.einsum("pa,pai->pi", system.N, du[self.V.dofmap.list[p.cell]])
             cells_before = p.cell.copy()
             self.particles, dropped, found = update_particles(
                 p,
                 system.particle_state(),
                 displacement,
-                search=None if self.motion == "follow" else self.search,
-                frame=frame,
+                search=None if grid.to_mesh is None else self.search,
+                to_mesh=grid.to_mesh,
                 on_lost=self.on_lost,
                 comm=self.comm,
                 timings=self.timings,
@@ -636,24 +678,23 @@ class MPMProblem:
         if dropped is not None:
             self.lost_gids.append(dropped)
 
-        self._last_grid_rotation = None
-        if self.motion == "follow":
-            sf.Ug.x.array[:] += sf.du.x.array
-        elif isinstance(self.motion, RigidRotation):
-            self.motion.angle = angle
-            self._last_grid_rotation = rotation_matrix(
-                self.motion.axis, fraction * self.motion.angle_per_step
-            )
-            sf.Ug.x.array[:] = self.motion.grid_displacement(self._X_nodes).ravel()
-        else:
-            sf.Ug.x.array[:] = 0.0
+        # The structures and the grid take the step's motion; the moments are about the
+        # structures' positions at the end of it.
+        for body in self.bodies():
+            body.commit(fraction)
+        self.motion.commit(grid)
+        out["resultants"] = boundary_reactions(
+            self.bcs, system.r, x_end_nodes, self._num_owned_nodes, self.comm
+        )
+        self._last_grid_rotation = grid.turn
+        sf.Ug.x.array[:] = grid.Ug
         self.last_increment = sf.du.x.array.copy()
         self.last_out_of_balance = system.r.copy()
         sf.du.x.array[:] = 0.0
         if self.comm.size > 1:  # particles in ghost cells or beyond go to their owners
             with self.timings.measure("migration"):
                 self.particles = migrate_particles(
-                    self.msh, self.particles, motion=frame, on_lost=self.on_lost
+                    self.msh, self.particles, to_mesh=grid.to_mesh, on_lost=self.on_lost
                 )
         if self.integration == "filled" and self.formulation == "Fbar" and not self.small_strain:
             # Particles that crossed into a patch bring their own volumetric history, which
