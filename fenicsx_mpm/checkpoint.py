@@ -204,6 +204,7 @@ def _motion_state(prob) -> dict[str, Any]:
     return {
         "grid": prob.motion.state(),
         "bodies": [b.state() for b in prob.bodies()],
+        "loads": [load.state() for load in prob.loads],
     }
 
 
@@ -211,6 +212,8 @@ def _set_motion_state(prob, state: dict[str, Any]) -> None:
     prob.motion.set_state(state["grid"])
     for body, s in zip(prob.bodies(), state["bodies"], strict=True):
         body.set_state(s)
+    for load, s in zip(prob.loads, state["loads"], strict=True):
+        load.set_state(s)
 
 
 def _solver(prob) -> dict[str, Any]:
@@ -237,6 +240,10 @@ def _settings(prob) -> dict[str, Any]:
         "materials": {str(k): _material(m) for k, m in sorted(prob.materials.items())},
         "motion": _motion(prob),
         "structures": [b.settings() for b in prob.bodies()],
+        "loads": [
+            {"name": load.name, "kind": load.kind, "per_step": load.per_step.tolist()}
+            for load in prob.loads
+        ],
         "solver": _solver(prob),
     }
 

@@ -34,6 +34,7 @@ from fenicsx_mpm.boundary import DisplacementBC
 from fenicsx_mpm.checkpoint import restore_checkpoint, write_checkpoint
 from fenicsx_mpm.forms import StepForms, create_step_forms
 from fenicsx_mpm.linear_solver import FreeDofSolver
+from fenicsx_mpm.loads import SurfaceLoad, assemble_loads
 from fenicsx_mpm.meshes import check_cells
 from fenicsx_mpm.migration import LostParticlesError, migrate_particles
 from fenicsx_mpm.motion import MeshMotion, RigidBodyMotion, as_mesh_motion, check_vector
@@ -162,6 +163,8 @@ class MPMProblem:
         particles: Material points owned by this rank (in owned cells).
         material: A material, or a dict from material id to material.
         bcs: Displacement boundary conditions (see :mod:`fenicsx_mpm.boundary`).
+        loads: Tractions and pressures on facets, ramped over the steps
+            (:mod:`fenicsx_mpm.loads`).
         formulation: ``"F"`` (standard) or ``"Fbar"`` (F̄-patch).
         mesh_motion: ``"reset"``, ``"follow"`` or a :class:`~fenicsx_mpm.motion.GridMotion`
             (:class:`~fenicsx_mpm.motion.RigidRotation`, :class:`~fenicsx_mpm.motion.RigidGrid`,
@@ -213,6 +216,7 @@ class MPMProblem:
         material,
         *,
         bcs: Sequence[DisplacementBC] = (),
+        loads: Sequence[SurfaceLoad] = (),
         formulation: str = "Fbar",
         mesh_motion: MeshMotion = "reset",
         gravity: Sequence[float] | None = None,
@@ -305,6 +309,7 @@ class MPMProblem:
         self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
         self.motion.bind(msh, self._X_nodes)
         self.set_bcs(bcs)
+        self.set_loads(loads)
 
         self.linear_solver = FreeDofSolver(
             self.comm, petsc_options, petsc_options_prefix, 3 * imap.size_global
@@ -399,6 +404,21 @@ class MPMProblem:
         self._bc_dofs = (
             np.concatenate([bc.dofs for bc in self.bcs]) if self.bcs else np.zeros(0, np.int64)
         )
+
+    def set_loads(self, loads: Sequence[SurfaceLoad]) -> None:
+        """Replace the surface loads (each keeps the load it has applied so far).
+
+        Raises:
+            ValueError: If an entry is not a :class:`~fenicsx_mpm.loads.SurfaceLoad`.
+        """
+        loads = list(loads)
+        for load in loads:
+            if not isinstance(load, SurfaceLoad):
+                raise ValueError(
+                    f"set_loads: loads must be SurfaceLoad (from traction, pressure), got "
+                    f"{type(load).__name__}"
+                )
+        self.loads = loads
 
     def bodies(self) -> list[RigidBodyMotion]:
         """The moving structures of the problem (of the grid motion and the conditions).
@@ -543,7 +563,7 @@ class MPMProblem:
             self.particles.copy(),
             self.forms.Ug.x.array.copy(),
             self.motion.state(),
-            [(b, b.state()) for b in self.bodies()],
+            [(b, b.state()) for b in [*self.bodies(), *self.loads]],
             self.last_increment,
             self._last_grid_rotation,
         )
@@ -591,6 +611,7 @@ class MPMProblem:
                 gravity=self.gravity,
                 timings=self.timings,
                 filled=self.integration == "filled",
+                surface_force=assemble_loads(self.loads, self.V, self._X_nodes, x_nodes, fraction),
             )
 
     def _attempt(self, fraction: float, attempts: list, out: dict, *, extrapolate: bool):
@@ -680,7 +701,7 @@ class MPMProblem:
 
         # The structures and the grid take the step's motion; the moments are about the
         # structures' positions at the end of it.
-        for body in self.bodies():
+        for body in [*self.bodies(), *self.loads]:
             body.commit(fraction)
         self.motion.commit(grid)
         out["resultants"] = boundary_reactions(

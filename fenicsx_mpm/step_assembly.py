@@ -97,6 +97,7 @@ class StepSystem:
         timings: Where the time of each part is added.
         filled: Integrate every child of a parent holding particles over its whole volume
             (see :func:`_integration_points`); otherwise each particle over its own.
+        surface_force: Nodal forces of surface loads on the local DOFs, or ``None``.
 
     Attributes:
         cells: Active parents (holding particles), sorted.
@@ -123,6 +124,7 @@ class StepSystem:
         gravity: np.ndarray | None,
         timings: Timings,
         filled: bool = False,
+        surface_force: np.ndarray | None = None,
     ):
         self.forms, self.particles, self.materials = forms, particles, materials
         self.msh, self.V = forms.V.mesh, forms.V
@@ -166,6 +168,8 @@ class StepSystem:
         self._ghosted = dolfinx.la.vector(imap, 3)
         self.N = _ISO.tabulate(0, p.xi)[0, :, :, 0]
         self.fext = self._external_force(gravity)
+        if surface_force is not None:  # tractions and pressures (fenicsx_mpm.loads)
+            self.fext += surface_force
         # V₀ / |child|₀ per point: the sums are then the densities the forms take.
         self._density_weight = self._volume0 / self.vol_child[self.slot, 0]
         self._outputs = None  # the return map's outputs, reused across iterations

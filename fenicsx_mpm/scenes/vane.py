@@ -4,10 +4,11 @@ A cruciform vane of radius ``R_V`` and height ``HEIGHT`` turns about the z axis 
 cylinder of soil of radius ``R_OUT`` (the meshes of :func:`fenicsx_mpm.meshes.load_vane_mesh`,
 tagged by :data:`~fenicsx_mpm.meshes.VANE_TAGS`). The outer surface is fixed, top and
 bottom are rollers and the blade surfaces turn rigidly; the mesh turns with the blade
-(:class:`~fenicsx_mpm.motion.RigidRotation`). With smooth ends the limit torque is that of
-the cylinder swept by the blade tips at shear strength ``c_u`` (:func:`torque_limit`); a
-rigid cylinder in the elastic annulus gives the initial stiffness
-(:func:`rigid_cylinder_stiffness`).
+(:class:`~fenicsx_mpm.motion.RigidRotation`, whose body, a
+:class:`~fenicsx_mpm.motion.RigidBodyMotion`, also drives the blade's boundary condition, so
+the rotation is stated once). With smooth ends the limit torque is that of the cylinder
+swept by the blade tips at shear strength ``c_u`` (:func:`torque_limit`); a rigid cylinder
+in the elastic annulus gives the initial stiffness (:func:`rigid_cylinder_stiffness`).
 
 This module is shared by the vane demos and the benchmarks, so that they turn the same vane.
 """
@@ -21,12 +22,13 @@ import numpy as np
 import dolfinx
 import dolfinx.fem
 
-from fenicsx_mpm.boundary import DisplacementBC, fixed, prescribed_rotation
+from fenicsx_mpm.boundary import DisplacementBC, fixed, prescribed_motion, prescribed_rotation
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import PARTICLE_FIELDS, MeshWriter, ParticleWriter, offscreen_pyvista
 from fenicsx_mpm.linear_solver import ITERATIVE_PETSC_OPTIONS
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import VANE_TAGS
+from fenicsx_mpm.motion import RigidBodyMotion
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.projection import project_dg0, project_p1
 from fenicsx_mpm.vtkhdf import MeshVTKHDFWriter, ParticleVTKHDFWriter
@@ -94,8 +96,10 @@ def soil_particles(msh: dolfinx.mesh.Mesh, cell_tags, rule: str) -> ParticleSet:
     return create_particles(msh, rule, cell_tags=cell_tags, tags=VANE_TAGS["soil"])
 
 
-def vane_bcs(V: dolfinx.fem.FunctionSpace, facet_tags, dtheta: float) -> list[DisplacementBC]:
-    """The vane's boundary conditions for a step turning the blade by ``dtheta``.
+def vane_bcs(
+    V: dolfinx.fem.FunctionSpace, facet_tags, blade: RigidBodyMotion | float
+) -> list[DisplacementBC]:
+    """The vane's boundary conditions, the blade moving with ``blade``.
 
     Outer surface fixed (``"outer"``), rollers ``u_z = 0`` on top and bottom (``"top"``,
     ``"bottom"``) and the blade turned rigidly about :data:`AXIS` (``"blade"``, whose
@@ -104,30 +108,38 @@ def vane_bcs(V: dolfinx.fem.FunctionSpace, facet_tags, dtheta: float) -> list[Di
     Args:
         V: The problem's displacement space.
         facet_tags: The facet tags of the vane mesh.
-        dtheta: The rotation of the step (rad).
+        blade: The blade's motion (the grid's body, ``prob.motion.body``, so that blade and
+            mesh turn together), or a fixed rotation per step (rad).
     """
-    return [
-        fixed(V, facet_tags.find(VANE_TAGS["outer"]), name="outer"),
-        fixed(V, facet_tags.find(VANE_TAGS["top"]), components=[2], name="top"),
-        fixed(V, facet_tags.find(VANE_TAGS["bottom"]), components=[2], name="bottom"),
-        prescribed_rotation(
+    if isinstance(blade, RigidBodyMotion):
+        turn = prescribed_motion(V, facet_tags.find(VANE_TAGS["blade"]), blade, name="blade")
+    else:
+        turn = prescribed_rotation(
             V,
             facet_tags.find(VANE_TAGS["blade"]),
             axis=AXIS,
             centre=CENTRE,
-            angle_per_step=dtheta,
+            angle_per_step=blade,
             name="blade",
-        ),
+        )
+    return [
+        fixed(V, facet_tags.find(VANE_TAGS["outer"]), name="outer"),
+        fixed(V, facet_tags.find(VANE_TAGS["top"]), components=[2], name="top"),
+        fixed(V, facet_tags.find(VANE_TAGS["bottom"]), components=[2], name="bottom"),
+        turn,
     ]
 
 
 def set_rotation(prob, facet_tags, dtheta: float) -> None:
     """Make the next steps of ``prob`` turn blade and mesh by ``dtheta`` each (collective).
 
-    ``prob.motion`` must be the :class:`~fenicsx_mpm.motion.RigidRotation` of the mesh.
+    ``prob.motion`` must be the :class:`~fenicsx_mpm.motion.RigidRotation` of the mesh; the
+    blade's condition is tied to its motion the first time, then only the rate changes.
     """
-    prob.motion.angle_per_step = dtheta  # the mesh turns with the blade
-    prob.set_bcs(vane_bcs(prob.V, facet_tags, dtheta))
+    prob.motion.angle_per_step = dtheta  # the mesh, and the blade with it
+    blade = next((bc for bc in prob.bcs if bc.name == "blade"), None)
+    if blade is None or blade.body is not prob.motion.body:
+        prob.set_bcs(vane_bcs(prob.V, facet_tags, prob.motion.body))
 
 
 def hand_torque(prob) -> float:
