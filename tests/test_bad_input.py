@@ -19,12 +19,18 @@ import pytest
 
 import dolfinx
 
-from fenicsx_mpm.boundary import fixed, prescribed, prescribed_displacement, prescribed_rotation
+from fenicsx_mpm.boundary import (
+    fixed,
+    prescribed,
+    prescribed_displacement,
+    prescribed_motion,
+    prescribed_rotation,
+)
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import MeshWriter, ParticleWriter, check_writable_folder
-from fenicsx_mpm.materials import HenckyVonMises, LinearElastic
+from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
 from fenicsx_mpm.meshes import create_five_tet_cube, cube_boundary_facets, load_vane_mesh
-from fenicsx_mpm.motion import RigidRotation
+from fenicsx_mpm.motion import RigidBodyMotion, RigidGrid, RigidRotation, ZonedGrid
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import MPMProblem
 
@@ -303,6 +309,35 @@ def test_rotation_axis_of_zero_length_is_refused(cube, problem):
         RigidRotation(axis=[0.0, 0.0, 0.0], centre=[0.0, 0.0, 0.0], angle_per_step=1e-3)
     with pytest.raises(ValueError, match=r"RigidRotation: centre must have shape \(3,\)"):
         RigidRotation(axis=[0.0, 0.0, 1.0], centre=[0.0, 0.0], angle_per_step=1e-3)
+
+
+def test_structure_motions_are_checked(cube, problem):
+    facets = cube_boundary_facets(cube)["y1"]
+    with pytest.raises(ValueError, match=r"RigidBodyMotion: axis has zero length"):
+        RigidBodyMotion(axis=[0, 0, 0])
+    with pytest.raises(ValueError, match=r"RigidBodyMotion: translation_per_step must be fin"):
+        RigidBodyMotion(translation_per_step=[0.0, np.inf, 0.0])
+    body = RigidBodyMotion()
+    with pytest.raises(ValueError, match=r"RigidBodyMotion: angle_per_step must be a finite"):
+        body.angle_per_step = np.nan
+    with pytest.raises(ValueError, match=r"'pile': body must be a RigidBodyMotion"):
+        prescribed_motion(problem.V, facets, "spin", name="pile")
+    with pytest.raises(ValueError, match=r"RigidGrid: body must be a RigidBodyMotion"):
+        RigidGrid(None)
+    with pytest.raises(ValueError, match=r"ZonedGrid: structure must be .* ζ_hi > ζ_lo"):
+        ZonedGrid(body, structure=(1.0, 0.5))
+    with pytest.raises(ValueError, match=r"ZonedGrid: max_compression must be in \(0, 1\)"):
+        ZonedGrid(body, structure=(0.5, 1.0), max_compression=1.0)
+    with pytest.raises(ValueError, match=r"the fixed ends .* must lie outside the structure"):
+        ZonedGrid(body, structure=(0.5, 1.0), ends=(0.6, 2.0))
+
+
+def test_zone_plane_off_the_facets_is_refused_before_work(cube):
+    # The five-tet cube's cells straddle z = 0.7: no plane of facets there.
+    p = create_particles(cube, "child-centroid")
+    body = RigidBodyMotion(axis=(0, 0, 1), translation_per_step=(0, 0, 0.1))
+    with pytest.raises(ValueError, match=r"zone plane ζ_lo = 0.7 .* does not lie on mesh facets"):
+        MPMProblem(cube, p, HenckyElastic(E=1.0, nu=0.0), mesh_motion=ZonedGrid(body, (0.7, 1.5)))
 
 
 # -------------------------------------------------------------------------- PETSc options
