@@ -111,6 +111,11 @@ class StepResult:
             or the origin), at the end of the step, by name.
         moment_points: Those reference points, by name.
         axial_forces: The force along its axis of each condition with an axis, by name.
+        size: The step as a multiple of the nominal load step.
+        strain_increment: The largest strain of the step in any active child (all ranks):
+            the spectral norm of ΔF − I, the largest over the converged parts of the step.
+        choice: Why the step has its size, when a step controller chose it
+            (:class:`~fenicsx_mpm.step_control.StepChoice`), else ``None``.
     """
 
     step: int
@@ -123,6 +128,9 @@ class StepResult:
     moments: dict[str, np.ndarray] = field(default_factory=dict)
     moment_points: dict[str, np.ndarray] = field(default_factory=dict)
     axial_forces: dict[str, float] = field(default_factory=dict)
+    size: float = 1.0
+    strain_increment: float = 0.0
+    choice: Any = None
 
     @property
     def forces(self) -> dict[str, np.ndarray]:
@@ -480,8 +488,13 @@ class MPMProblem:
         """Current positions of the grid nodes (owned and ghost), ``shape=(num_nodes, 3)``."""
         return self._X_nodes + self.forms.Ug.x.array.reshape(-1, 3)
 
-    def solve_step(self) -> StepResult:
+    def solve_step(self, size: float = 1.0) -> StepResult:
         """Advance one load step, cutting it in halves where Newton fails.
+
+        Args:
+            size: The step as a multiple of the nominal load step: the prescribed
+                increments, the structures' motion and the loads' increments all scale by
+                it (a step controller, :mod:`fenicsx_mpm.step_control`, chooses it).
 
         Returns:
             The step's Newton histories, reactions and torques.
@@ -493,13 +506,16 @@ class MPMProblem:
                 problem is left in its last converged state.
         """
         start = time.perf_counter()
-        self.motion.check_step(1.0)  # a grid that cannot take the step: refused before work
+        if not (is_number(size) and np.isfinite(size) and size > 0.0):
+            raise ValueError(f"solve_step: size must be finite and > 0, got {size!r}")
+        size = float(size)
+        self.motion.check_step(size)  # a grid that cannot take the step: refused before work
         self.step_index += 1
         attempts: list[NewtonHistory] = []
-        out: dict = {"resultants": Resultants(), "cuts": 0, "crossed": 0}
+        out: dict = {"resultants": Resultants(), "cuts": 0, "crossed": 0, "strain": 0.0}
         saved = self._save()
         try:
-            self._advance(1.0, 0, attempts, out)
+            self._advance(size, 0, attempts, out)
         except LostParticlesError:
             self._restore(saved)
             raise
@@ -525,6 +541,8 @@ class MPMProblem:
             res.moments,
             res.points,
             res.axial_forces,
+            size,
+            out["strain"],
         )
 
     def solve(
@@ -676,6 +694,8 @@ class MPMProblem:
         """Take the converged increment: reactions, particle state, positions, grid."""
         sf, p = self.forms, self.particles
         du = sf.du.x.array.reshape(-1, 3)
+        strain = system.strain_increment()
+        out["strain"] = max(out["strain"], self.comm.allreduce(strain, op=MPI.MAX))
         grid = self.motion.step(self._X_nodes, sf.Ug.x.array, sf.du.x.array, fraction)
         with self.timings.measure("particle_update"):
             x_end_nodes = self.grid_nodes + du  # where the material at the nodes went

@@ -333,6 +333,16 @@ class StepSystem:
         self.K.mult(self._x, self._y)
         return -(self.r[: self.num_owned] + self._y.array)[self.free]
 
+    def strain_increment(self) -> float:
+        """The largest spectral norm of ΔF − I over the children integrated, at the current Δu.
+
+        A measure of how far the step distorts the material (a step controller bounds it).
+        """
+        if self.cells.size == 0 or not np.any(self._held):
+            return 0.0
+        dF = self._child_dF()[self._held] - np.eye(3)
+        return float(np.sqrt(np.linalg.eigvalsh(np.einsum("nki,nkj->nij", dF, dF))[:, -1].max()))
+
     def particle_state(self) -> dict:
         """The converged update in the particles' own order (τ, bᵉ, ε_p, ΔF̄)."""
         order = self.sums.order

@@ -1,0 +1,221 @@
+"""Load-step control: the solver chooses the size of each step on the way to a target.
+
+Sizes are multiples of the problem's nominal load step (the increments its boundary
+conditions, structures and loads prescribe per step; ``MPMProblem.solve_step(size)``
+scales them all). A :class:`StepController` proposes the next size from how the last step
+went; :func:`solve_to` takes steps until their sizes add up to the target, the last one
+trimmed to land on it.
+
+* :class:`FixedSteps`: a hand-built schedule of sizes (repeated at its last entry).
+* :class:`AdaptiveSteps`: grows the step while Newton converges in few solves and the
+  children's strain per step stays under a bound, and shrinks it, before a step fails,
+  when either is exceeded; after a step that had to be cut it continues from the size
+  that converged. Every choice is recorded with its reason.
+"""
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fenicsx_mpm.motion import is_finite_number
+
+__all__ = ["AdaptiveSteps", "FixedSteps", "StepChoice", "StepController", "solve_to"]
+
+
+@dataclass(frozen=True)
+class StepChoice:
+    """A step's size and why it was chosen.
+
+    Attributes:
+        size: The size, in nominal load steps.
+        reason: ``"initial"``, ``"schedule"``, ``"grow"`` (few Newton solves), ``"keep"``,
+            ``"newton"`` (too many solves), ``"strain"`` (the strain bound), ``"cut"`` (the
+            last step was cut), ``"max"``/``"min"`` (a bound), ``"target"`` (trimmed to
+            land on the target).
+    """
+
+    size: float
+    reason: str
+
+
+class StepController(ABC):
+    """Proposes the size of the next load step from the steps taken so far."""
+
+    @abstractmethod
+    def propose(self) -> StepChoice:
+        """The next step's size (before trimming to the target)."""
+
+    @abstractmethod
+    def accept(self, result) -> None:
+        """Take note of a converged :class:`~fenicsx_mpm.problem.StepResult`."""
+
+
+class FixedSteps(StepController):
+    """A given schedule of sizes, repeating the last one.
+
+    Args:
+        sizes: The sizes of the steps in order, each > 0.
+    """
+
+    def __init__(self, sizes: Sequence[float]):
+        sizes = [float(s) for s in sizes]
+        if not sizes or not all(np.isfinite(s) and s > 0 for s in sizes):
+            raise ValueError(f"FixedSteps: sizes must be finite and > 0, got {sizes!r}")
+        self.sizes, self.taken = sizes, 0
+
+    def propose(self) -> StepChoice:  # noqa: D102
+        return StepChoice(self.sizes[min(self.taken, len(self.sizes) - 1)], "schedule")
+
+    def accept(self, result) -> None:  # noqa: D102
+        self.taken += 1
+
+
+class AdaptiveSteps(StepController):
+    """Step sizes chosen from Newton's effort and the strain of the last step.
+
+    After a converged step of size ``s`` with ``n`` Newton solves and largest child strain
+    ``e`` (:attr:`~fenicsx_mpm.problem.StepResult.strain_increment`), the next size is
+    ``s · min(f_n, f_e)`` clipped to ``[min_size, max_size]``, with
+    ``f_n = growth`` if ``n < target_solves``, ``1`` if ``n == target_solves``, else
+    ``max(shrink, target_solves / n)``; and ``f_e = 0.9 max_strain / e`` when that is the
+    smaller (the strain of a step grows with its size, so the bound is kept without a
+    failed attempt). A step that had to be cut continues from the size that converged.
+
+    Args:
+        initial: Size of the first step.
+        min_size: Smallest size proposed.
+        max_size: Largest size proposed.
+        target_solves: Newton solves per step aimed at.
+        max_strain: Bound on the children's strain per step (``None``: no bound).
+        growth: Largest growth factor from one step to the next.
+        shrink: Smallest factor when Newton needed too many solves.
+
+    Raises:
+        ValueError: For sizes that are not finite and > 0, ``min_size > max_size``,
+            ``growth ≤ 1``, ``shrink`` outside (0, 1), ``target_solves < 1`` or a
+            ``max_strain ≤ 0``.
+    """
+
+    def __init__(
+        self,
+        *,
+        initial: float = 1.0,
+        min_size: float = 1e-3,
+        max_size: float = np.inf,
+        target_solves: int = 4,
+        max_strain: float | None = None,
+        growth: float = 1.5,
+        shrink: float = 0.5,
+    ):
+        for name, value in (("initial", initial), ("min_size", min_size)):
+            if not (is_finite_number(value) and value > 0):
+                raise ValueError(f"AdaptiveSteps: {name} must be finite and > 0, got {value!r}")
+        if not (max_size > 0 and max_size >= min_size):
+            raise ValueError(f"AdaptiveSteps: max_size must be ≥ min_size, got {max_size!r}")
+        if not (is_finite_number(growth) and growth > 1.0):
+            raise ValueError(f"AdaptiveSteps: growth must be > 1, got {growth!r}")
+        if not (is_finite_number(shrink) and 0.0 < shrink < 1.0):
+            raise ValueError(f"AdaptiveSteps: shrink must be in (0, 1), got {shrink!r}")
+        if (
+            isinstance(target_solves, bool)
+            or int(target_solves) != target_solves
+            or (target_solves < 1)
+        ):
+            raise ValueError(f"AdaptiveSteps: target_solves must be ≥ 1, got {target_solves!r}")
+        if max_strain is not None and not (is_finite_number(max_strain) and max_strain > 0):
+            raise ValueError(f"AdaptiveSteps: max_strain must be > 0, got {max_strain!r}")
+        self.min_size, self.max_size = float(min_size), float(max_size)
+        self.target_solves, self.max_strain = int(target_solves), max_strain
+        self.growth, self.shrink = float(growth), float(shrink)
+        self._next = StepChoice(self._clip(float(initial)), "initial")
+
+    def _clip(self, size: float) -> float:
+        return float(min(max(size, self.min_size), self.max_size))
+
+    def propose(self) -> StepChoice:  # noqa: D102
+        return self._next
+
+    def accept(self, result) -> None:  # noqa: D102
+        size = result.size
+        if result.cuts:
+            converged = [a.fraction for a in result.attempts if a.converged]
+            self._next = StepChoice(self._clip(min(converged)), "cut")
+            return
+        n = result.iterations
+        if n < self.target_solves:
+            factor, reason = self.growth, "grow"
+        elif n == self.target_solves:
+            factor, reason = 1.0, "keep"
+        else:
+            factor, reason = max(self.shrink, self.target_solves / n), "newton"
+        if self.max_strain is not None and result.strain_increment > 0.0:
+            bound = 0.9 * self.max_strain / result.strain_increment
+            if bound < factor:
+                factor, reason = bound, "strain"
+        wanted = size * factor
+        clipped = self._clip(wanted)
+        if clipped != wanted:
+            reason = "max" if clipped < wanted else "min"
+        self._next = StepChoice(clipped, reason)
+
+
+def solve_to(
+    prob,
+    target: float,
+    controller: StepController,
+    *,
+    callback: Callable | None = None,
+    progress: bool = True,
+) -> list:
+    """Take steps of the sizes ``controller`` chooses until they add up to ``target``.
+
+    Args:
+        prob: The :class:`~fenicsx_mpm.problem.MPMProblem`.
+        target: The total, in nominal load steps (e.g. with ``angle_per_step = 1e-4``,
+            ``target = 5000`` turns by 0.5 rad).
+        controller: The step controller.
+        callback: Called with each :class:`~fenicsx_mpm.problem.StepResult` and its
+            :class:`StepChoice`.
+        progress: Show a progress bar on rank 0 (if tqdm is installed).
+
+    Returns:
+        The results of the steps; each has ``size``, and ``choice`` its
+        :class:`StepChoice` (the reason for its size).
+
+    Raises:
+        ValueError: If ``target`` is not finite and > 0.
+        ConvergenceError: As :meth:`~fenicsx_mpm.problem.MPMProblem.solve_step`; the steps
+            converged so far are kept in the problem.
+    """
+    if not (is_finite_number(target) and target > 0):
+        raise ValueError(f"solve_to: target must be finite and > 0, got {target!r}")
+    bar = None
+    if progress and prob.comm.rank == 0:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=float(target), desc="load", leave=False)
+        except ImportError:
+            bar = None
+    done, results = 0.0, []
+    tail = 1e-9 * target
+    while target - done > tail:
+        choice = controller.propose()
+        remaining = target - done
+        if choice.size >= remaining - tail:
+            choice = StepChoice(remaining, "target")
+        result = prob.solve_step(choice.size)
+        result.choice = choice
+        controller.accept(result)
+        results.append(result)
+        done += choice.size
+        if callback is not None:
+            callback(result, choice)
+        if bar is not None:
+            bar.update(choice.size)
+            bar.set_postfix(size=f"{choice.size:.3g}", newton=result.iterations)
+    if bar is not None:
+        bar.close()
+    return results

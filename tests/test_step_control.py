@@ -1,0 +1,86 @@
+"""Step sizes chosen by the solver, against the exact homogeneous stretch.
+
+The cube on rollers stretched along y with Hencky elasticity (ν = 0) and the grid following
+the body is homogeneous at every size of step: F = diag(1, λ, 1) with λ = 1 + u / L, the
+spectral norm of a step's ΔF − I is Δλ / λ. So the final state is known whatever steps the
+controller takes, and the strain bound can be checked step by step.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+import dolfinx
+
+from fenicsx_mpm import (
+    HenckyElastic,
+    MPMProblem,
+    create_particles,
+    displacement_space,
+    fixed,
+    prescribed_displacement,
+)
+from fenicsx_mpm.step_control import AdaptiveSteps, FixedSteps, solve_to
+
+L, DU = 2.0, 0.2  # the nominal step stretches the cube by 10 %
+
+
+def _stretch_problem():
+    msh = dolfinx.mesh.create_box(
+        MPI.COMM_WORLD, [[0, 0, 0], [L] * 3], [1, 1, 1], dolfinx.mesh.CellType.tetrahedron
+    )
+    V = displacement_space(msh)
+
+    def facets(i, value):
+        return dolfinx.mesh.locate_entities_boundary(msh, 2, lambda x: np.isclose(x[i], value))
+
+    bcs = [fixed(V, facets(i, 0.0), components=[i], name=f"r{i}") for i in range(3)]
+    bcs.append(prescribed_displacement(V, facets(1, L), [0, DU, 0], components=[1], name="top"))
+    p = create_particles(msh, "child-centroid")
+    return MPMProblem(msh, p, HenckyElastic(E=100.0, nu=0.0), V=V, bcs=bcs, mesh_motion="follow")
+
+
+def test_adaptive_steps_reach_the_target_and_keep_the_strain_bound():
+    prob = _stretch_problem()
+    controller = AdaptiveSteps(initial=0.25, max_strain=0.06, target_solves=3)
+    results = solve_to(prob, 6.0, controller, progress=False)
+    sizes = np.array([r.size for r in results])
+    assert sizes.sum() == pytest.approx(6.0, rel=1e-12)
+    assert results[-1].choice.reason in ("target", "strain", "grow", "keep")
+    assert {r.choice.reason for r in results} >= {"initial", "strain"}
+    lam = 1.0 + np.cumsum(sizes) * DU / L
+    # Each step's strain is Δλ/λ of the step start; the controller keeps it under the bound
+    # from the second step on (the first is the user's).
+    dlam = np.diff(np.r_[1.0, lam])
+    np.testing.assert_allclose([r.strain_increment for r in results], dlam / (lam - dlam), 1e-9)
+    assert max(r.strain_increment for r in results[1:]) <= 0.06
+    np.testing.assert_allclose(prob.particles.F[:, 1, 1], lam[-1], rtol=1e-9)
+    np.testing.assert_allclose(prob.particles.F[:, 1, 1], 1.0 + 6.0 * DU / L, rtol=1e-9)
+
+
+def test_a_schedule_and_a_step_size():
+    prob = _stretch_problem()
+    results = solve_to(prob, 1.0, FixedSteps([0.5, 0.25]), progress=False)
+    assert [r.size for r in results] == [0.5, 0.25, 0.25]
+    assert [r.choice.reason for r in results] == ["schedule", "schedule", "target"]
+    np.testing.assert_allclose(prob.particles.F[:, 1, 1], 1.0 + DU / L, rtol=1e-10)
+    with pytest.raises(ValueError, match="size must be finite and > 0"):
+        prob.solve_step(0.0)
+    assert prob.step_index == 3
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"initial": 0.0}, "initial must be finite and > 0"),
+        ({"min_size": 2.0, "max_size": 1.0}, "max_size must be ≥ min_size"),
+        ({"growth": 1.0}, "growth must be > 1"),
+        ({"shrink": 1.0}, r"shrink must be in \(0, 1\)"),
+        ({"target_solves": 0}, "target_solves must be ≥ 1"),
+        ({"max_strain": -1.0}, "max_strain must be > 0"),
+    ],
+)
+def test_bad_controller_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        AdaptiveSteps(**kwargs)
