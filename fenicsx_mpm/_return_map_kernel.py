@@ -191,7 +191,7 @@ def _kernel(
     eps_p_n: np.ndarray,
     mu: float,
     K: float,
-    rho_y: float,
+    rho_y: np.ndarray,
     tangent: bool,
     tau: np.ndarray,
     be: np.ndarray,
@@ -216,10 +216,11 @@ def _kernel(
     # Voigt-like order of the 6 independent components of a symmetric tensor.
     vi = (0, 1, 2, 0, 0, 1)
     vj = (0, 1, 2, 1, 2, 2)
-    rho_lim = rho_y * (1.0 + _YIELD_TOL)
     nan = np.nan
 
     for p in range(n):
+        rho_yp = rho_y[p]
+        rho_lim = rho_yp * (1.0 + _YIELD_TOL)
         det = (
             dF[p, 0, 0] * (dF[p, 1, 1] * dF[p, 2, 2] - dF[p, 1, 2] * dF[p, 2, 1])
             - dF[p, 0, 1] * (dF[p, 1, 0] * dF[p, 2, 2] - dF[p, 1, 2] * dF[p, 2, 0])
@@ -290,8 +291,8 @@ def _kernel(
         yielded = rho_tr > rho_lim
         plastic[p] = yielded
         if yielded:
-            c = rho_y / rho_tr
-            dgamma = (rho_tr - rho_y) / (2.0 * mu)
+            c = rho_yp / rho_tr
+            dgamma = (rho_tr - rho_yp) / (2.0 * mu)
             inv_rho = 1.0 / rho_tr
         else:
             c = 1.0
@@ -386,7 +387,7 @@ def hencky_von_mises_return_map(
     eps_p_n: np.ndarray,
     mu: float,
     K: float,
-    rho_y: float,
+    rho_y: float | np.ndarray,
     tangent: bool,
     out: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
@@ -402,7 +403,8 @@ def hencky_von_mises_return_map(
         eps_p_n: Accumulated plastic multipliers at the start of the step, ``shape=(n,)``.
         mu: Shear modulus μ.
         K: Bulk modulus K.
-        rho_y: Yield strength ρ_y (``inf``: never yields).
+        rho_y: Yield strength ρ_y (``inf``: never yields), one for all or one per particle
+            (``shape=(n,)``).
         tangent: Whether to compute ``dtau_ddF``.
         out: Arrays to write into instead of allocating (``tau``, ``be``, ``eps_p``,
             ``dtau_ddF``, ``plastic``, C-contiguous, of the output shapes): a solver that
@@ -419,6 +421,8 @@ def hencky_von_mises_return_map(
     be_n = np.require(be_n, dtype=np.float64, requirements="CAW")
     eps_p_n = np.require(eps_p_n, dtype=np.float64, requirements="CAW")
     n = dF.shape[0]
+    rho = np.require(np.broadcast_to(np.asarray(rho_y, dtype=np.float64), (n,)),
+                     requirements="CAW")  # fmt: skip
     if out is not None:
         tau, be, eps_p, plastic = out["tau"], out["be"], out["eps_p"], out["plastic"]
         dtau = out["dtau_ddF"] if tangent else np.empty((0, 3, 3, 3, 3))
@@ -436,7 +440,7 @@ def hencky_von_mises_return_map(
         eps_p_n,
         float(mu),
         float(K),
-        float(rho_y),
+        rho,
         bool(tangent),
         tau,
         be,

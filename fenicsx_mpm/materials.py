@@ -128,6 +128,9 @@ class Material(abc.ABC):
     """Whether :meth:`update` takes ``out=``, a dict of preallocated C-contiguous outputs
     (``tau``, ``be``, ``eps_p``, ``dtau_ddF``, ``plastic``) that it fills and returns
     instead of allocating; the solver then reuses them across Newton iterations."""
+    accepts_strength: bool = False
+    """Whether :meth:`update` takes ``strength=``, each point's strength as a multiple of
+    the material's (:attr:`fenicsx_mpm.particles.ParticleSet.strength`)."""
 
     @abc.abstractmethod
     def update(
@@ -237,6 +240,7 @@ class HenckyVonMises(Material):
 
     small_strain = False
     accepts_out = True
+    accepts_strength = True
 
     def __post_init__(self) -> None:
         lame_parameters(self.E, self.nu)
@@ -291,6 +295,7 @@ class HenckyVonMises(Material):
         *,
         tangent: bool = True,
         out: dict | None = None,
+        strength: np.ndarray | None = None,
     ) -> ConstitutiveUpdate:
         """Return-map one increment; see :meth:`Material.update`.
 
@@ -303,6 +308,8 @@ class HenckyVonMises(Material):
             tangent: Whether to compute ``dtau_ddF``.
             out: Preallocated outputs to write into (``tau``, ``be``, ``eps_p``,
                 ``dtau_ddF``, ``plastic``; see :attr:`Material.accepts_out`).
+            strength: Each point's strength as a multiple of ``rho_y`` (``shape=(n,)``), or
+                ``None`` for ``rho_y`` everywhere.
 
         Returns:
             The stress, new state and (optionally) tangent. ``eps_p`` grows by
@@ -313,8 +320,11 @@ class HenckyVonMises(Material):
         """
         dF, be_n, eps_p_n = self._check(dF, be_n, eps_p_n)
         _, mu, K = lame_parameters(self.E, self.nu)
+        rho_y = float(self.rho_y)
+        if strength is not None:
+            rho_y = rho_y * np.asarray(strength, dtype=np.float64)
         tau, be, eps_p, dtau, plastic = hencky_von_mises_return_map(
-            dF, be_n, eps_p_n, mu, K, float(self.rho_y), tangent, out
+            dF, be_n, eps_p_n, mu, K, rho_y, tangent, out
         )
         return ConstitutiveUpdate(tau=tau, be=be, eps_p=eps_p, dtau_ddF=dtau, plastic=plastic)
 

@@ -164,4 +164,5 @@ def patch_volumetric_state(p: ParticleSet, materials: dict, num_cells: int) -> N
     for mid, mat in materials.items():  # τ of the new bᵉ: the return map at ΔF = I
         sel = p.material == mid
         if np.any(sel):
-            p.tau[sel] = mat.update(eye[sel], p.be[sel], p.eps_p[sel], tangent=False).tau
+            own = {"strength": p.strength[sel]} if mat.accepts_strength else {}
+            p.tau[sel] = mat.update(eye[sel], p.be[sel], p.eps_p[sel], tangent=False, **own).tau

@@ -28,6 +28,7 @@ _TRAILING: dict[str, tuple[int, ...]] = {
     "be": (3, 3),
     "tau": (3, 3),
     "eps_p": (),
+    "strength": (),
 }
 _INTEGER = ("cell", "child", "gid", "material")
 
@@ -50,6 +51,9 @@ class ParticleSet:
         xi: Reference coordinates in the parent cell, ``shape=(n, 3)``.
         material: Material id, ``shape=(n,)``.
         gid: Global particle id, stable through the analysis, ``shape=(n,)``.
+        strength: The particle's own strength, as a multiple of its material's (ρ_y of a
+            von Mises material; 1 by default): soils whose strength varies with depth, a
+            weaker interface layer, ``shape=(n,)``.
 
     Raises:
         ValueError: If an array does not have the shape above (``n`` the rows of ``x``) or
@@ -72,6 +76,7 @@ class ParticleSet:
     be: np.ndarray = field(default=None)  # type: ignore[assignment]
     tau: np.ndarray = field(default=None)  # type: ignore[assignment]
     eps_p: np.ndarray = field(default=None)  # type: ignore[assignment]
+    strength: np.ndarray = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         if not isinstance(self.x, np.ndarray) or self.x.ndim != 2 or self.x.shape[1] != 3:
@@ -85,6 +90,7 @@ class ParticleSet:
             "be": lambda: eye.copy(),
             "tau": lambda: np.zeros((n, 3, 3)),
             "eps_p": lambda: np.zeros(n),
+            "strength": lambda: np.ones(n),
         }
         for name, make in defaults.items():
             if getattr(self, name) is None:

@@ -345,6 +345,14 @@ class MPMProblem:
         missing = [int(i) for i in ids if int(i) not in self.materials]
         if missing:
             raise ValueError(f"particles have material ids {missing} with no material given")
+        for mid, mat in self.materials.items():
+            own = particles.strength[particles.material == mid]
+            varied = self.comm.allreduce(bool(np.any(own != 1.0)), op=MPI.LOR)
+            if varied and not mat.accepts_strength:
+                raise ValueError(
+                    f"particles of material {mid} carry their own strength, but "
+                    f"{type(mat).__name__} has no strength to scale"
+                )
         # Values: checked on every rank and refused on all (one rank's NaN must not leave
         # the others waiting in the first collective of a load step).
         errors = particle_errors(particles)

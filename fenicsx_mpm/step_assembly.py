@@ -156,6 +156,8 @@ class StepSystem:
         self._be_n, self._eps_p_n = points["be"][order], points["eps_p"][order]
         self._volume0 = np.ascontiguousarray(points["volume0"][order])
         self._material = points["material"][order]
+        strength = points["strength"][order]
+        self._strength = None if np.all(strength == 1.0) else np.ascontiguousarray(strength)
         if filled:
             self.weight = self.vol_child[:, 0] * grid_J
         else:
@@ -399,6 +401,7 @@ class StepSystem:
 
     def _constitutive_update(self, dF: np.ndarray) -> dict:
         keys = ("tau", "be", "eps_p", "dtau_ddF")
+        own = {} if self._strength is None else {"strength": self._strength}
         if len(self.materials) == 1:
             (mat,) = self.materials.values()
             if getattr(mat, "accepts_out", False):
@@ -411,9 +414,9 @@ class StepSystem:
                         "dtau_ddF": np.empty((n, 3, 3, 3, 3)),
                         "plastic": np.empty(n, dtype=np.bool_),
                     }
-                upd = mat.update(dF, self._be_n, self._eps_p_n, out=self._outputs)
+                upd = mat.update(dF, self._be_n, self._eps_p_n, out=self._outputs, **own)
             else:
-                upd = mat.update(dF, self._be_n, self._eps_p_n)
+                upd = mat.update(dF, self._be_n, self._eps_p_n, **own)
             return {k: getattr(upd, k) for k in keys}
         n = dF.shape[0]
         out = {
@@ -424,7 +427,8 @@ class StepSystem:
         }
         for mid, mat in self.materials.items():
             sel = self._material == mid
-            upd = mat.update(dF[sel], self._be_n[sel], self._eps_p_n[sel])
+            own = {} if self._strength is None else {"strength": self._strength[sel]}
+            upd = mat.update(dF[sel], self._be_n[sel], self._eps_p_n[sel], **own)
             for k in keys:
                 out[k][sel] = getattr(upd, k)
         return out
@@ -497,6 +501,7 @@ def _integration_points(
         "eps_p": p.eps_p,
         "volume0": p.volume0,
         "material": p.material,
+        "strength": p.strength,
     }
     if not filled or len(p) == 0:
         return points
@@ -516,6 +521,7 @@ def _integration_points(
         axis=1,
     ).reshape(-1, 3, 3)
     eps_p = np.bincount(parent, weights=p.volume * p.eps_p, minlength=nparents)
+    strength = np.bincount(parent, weights=p.volume * p.strength, minlength=nparents)
     first = np.empty(nparents, dtype=np.int64)
     first[parent[::-1]] = np.arange(len(p))[::-1]  # a particle of each parent (its material)
     return {
@@ -525,6 +531,7 @@ def _integration_points(
         # V₀ such that V₀ J = the child's volume, J the parent's mean J = Σ V / Σ V₀.
         "volume0": np.concatenate([p.volume0 * scale[slot], volume[empty] * v0[of] / v[of]]),
         "material": np.concatenate([p.material, p.material[first[of]]]),
+        "strength": np.concatenate([p.strength, strength[of] / v[of]]),
     }
 
 

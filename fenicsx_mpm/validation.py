@@ -111,6 +111,8 @@ def particle_errors(p: ParticleSet) -> list[str]:
     for name in ("volume0", "volume"):
         if np.any(getattr(p, name) <= 0.0):
             errors.append(f"{name} must be > 0 (found {np.min(getattr(p, name)):g})")
+    if np.any(p.strength <= 0.0):
+        errors.append(f"strength must be > 0 (found {np.min(p.strength):g})")
     if np.any(p.mass < 0.0):
         errors.append(f"mass must be ≥ 0 (found {np.min(p.mass):g})")
     if len(p) and np.any(p.J <= 0.0):
