@@ -51,6 +51,13 @@ class StepController(ABC):
     def accept(self, result) -> None:
         """Take note of a converged :class:`~fenicsx_mpm.problem.StepResult`."""
 
+    def state(self) -> dict:
+        """What the controller needs to continue after a restart (JSON-serialisable)."""
+        return {}
+
+    def set_state(self, state: dict) -> None:  # noqa: B027  (optional hook)
+        """Continue from :meth:`state`."""
+
 
 class FixedSteps(StepController):
     """A given schedule of sizes, repeating the last one.
@@ -70,6 +77,12 @@ class FixedSteps(StepController):
 
     def accept(self, result) -> None:  # noqa: D102
         self.taken += 1
+
+    def state(self) -> dict:  # noqa: D102
+        return {"taken": self.taken}
+
+    def set_state(self, state: dict) -> None:  # noqa: D102
+        self.taken = int(state["taken"])
 
 
 class AdaptiveSteps(StepController):
@@ -137,6 +150,12 @@ class AdaptiveSteps(StepController):
     def propose(self) -> StepChoice:  # noqa: D102
         return self._next
 
+    def state(self) -> dict:  # noqa: D102
+        return {"size": self._next.size, "reason": self._next.reason}
+
+    def set_state(self, state: dict) -> None:  # noqa: D102
+        self._next = StepChoice(float(state["size"]), str(state["reason"]))
+
     def accept(self, result) -> None:  # noqa: D102
         size = result.size
         if result.cuts:
@@ -166,6 +185,7 @@ def solve_to(
     target: float,
     controller: StepController,
     *,
+    start: float = 0.0,
     callback: Callable | None = None,
     progress: bool = True,
 ) -> list:
@@ -176,6 +196,7 @@ def solve_to(
         target: The total, in nominal load steps (e.g. with ``angle_per_step = 1e-4``,
             ``target = 5000`` turns by 0.5 rad).
         controller: The step controller.
+        start: How much of ``target`` was done before (a restarted run).
         callback: Called with each :class:`~fenicsx_mpm.problem.StepResult` and its
             :class:`StepChoice`.
         progress: Show a progress bar on rank 0 (if tqdm is installed).
@@ -196,10 +217,10 @@ def solve_to(
         try:
             from tqdm import tqdm
 
-            bar = tqdm(total=float(target), desc="load", leave=False)
+            bar = tqdm(total=float(target), initial=float(start), desc="load", leave=False)
         except ImportError:
             bar = None
-    done, results = 0.0, []
+    done, results = float(start), []
     tail = 1e-9 * target
     while target - done > tail:
         choice = controller.propose()

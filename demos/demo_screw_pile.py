@@ -1,0 +1,349 @@
+# %% [markdown]
+# # Installing a screw pile: torque and vertical force against depth
+#
+# A screw pile (a closed shaft with helical plates, `fenicsx_mpm.pile_mesh`) wished in place
+# in undrained clay is turned clockwise (seen from above) and advanced downwards at once.
+# The whole mesh turns with the pile, and the zoned moving mesh advances the slab holding
+# the helices and the tip with it, compressing the soil below and extending the air above
+# the ground (`fenicsx_mpm.motion.ZonedGrid`); the pile is rough (its surface nodes move
+# with it). The motion is given as a rotation per step and the **advancement ratio** AR =
+# advance per revolution / pitch (1 pitch-matched, < 1 over-flighting, > 1
+# under-flighting), or an advance per revolution for a pile without a helix. The soil is
+# von Mises clay with `c_u = c_u0 + k z`, optionally with weight (geostatic stress set
+# before the pile moves) and a weaker interface layer (α c_u in the cells touching the
+# pile). Steps are chosen by the solver (`fenicsx_mpm.step_control.AdaptiveSteps`), at most
+# `--dtheta` each.
+#
+# ```
+# python demos/demo_screw_pile.py                      # the committed small mesh, AR = 1
+# mpiexec -n 2 python demos/demo_screw_pile.py         # the same on two ranks
+# python demos/demo_screw_pile.py --pitch 0 --advance-ratio 0   # a disc turned in place
+# python demos/demo_screw_pile.py --paper              # the fine mesh (meshed with gmsh)
+# ```
+#
+# Outputs in `--out`: `summary.json`; `forces.png` (torque and vertical force against
+# depth and rotation, with the analytical estimates); `section.png` (particles near the
+# plane y = 0 coloured by eps_p); `mesh_pile.xdmf`, `particles_pile.xdmf` and the same as
+# `.vtkhdf`. Keys (per step, from the start of the installation): `rotation` (rad),
+# `depth` (advance of the tip), `torque` and `vertical_force` (driving torque, downward
+# force: negative when the pile pulls itself in), `torque_parts` and
+# `vertical_force_parts` (shaft, helix_<k>, tip), `torque_estimate` and
+# `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`),
+# `particles_crossed`, `lost_particles`, `volume_change`, `newton_solves`, `cuts`,
+# `step_size`, `step_reason`, `step_time`, `run_time`; the parameters; `steady`
+# (the mean of the last quarter of the run against the estimate); `error`. A failed run
+# exits with status 1 and one line on stderr and still writes summary.json.
+
+# %%
+import argparse
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from fenicsx_mpm.boundary import fixed
+from fenicsx_mpm.checkpoint import CheckpointError
+from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
+from fenicsx_mpm.forms import displacement_space
+from fenicsx_mpm.io import write_json
+from fenicsx_mpm.migration import LostParticlesError
+from fenicsx_mpm.pile_mesh import PILE_MESHES, create_pile_mesh, load_pile_mesh
+from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
+from fenicsx_mpm.scenes import pile
+from fenicsx_mpm.step_control import AdaptiveSteps, solve_to
+
+# %%
+parser = argparse.ArgumentParser(description="Screw-pile installation in undrained clay.")
+add = parser.add_argument
+base = PILE_MESHES["small"]
+add("--shaft-radius", type=float, default=base.shaft_radius)
+add("--helix-radius", type=float, default=base.helix_radius)
+add("--helix-thickness", type=float, default=base.plate_thickness)
+add("--pitch", type=float, default=base.pitch, help="0: a flat disc")
+add("--helices", type=int, default=base.num_helices)
+add("--helix-spacing", type=float, default=base.helix_spacing)
+add("--embedment", type=float, default=base.embedment, help="depth of the tip")
+add("--tip", choices=["flat", "cone"], default=base.tip)
+add("--advance-ratio", type=float, default=1.0, help="advance per revolution / pitch")
+add("--advance-per-rev", type=float, default=None, help="advance per revolution (overrides AR)")
+add("--rotation", type=float, default=0.6, help="total rotation (rad)")
+add("--dtheta", type=float, default=0.03, help="largest rotation per step (rad)")
+add("--c-u", type=float, default=1.0, help="undrained strength at the ground")
+add("--cu-gradient", type=float, default=0.0, help="increase of c_u per unit depth")
+add("--E", type=float, default=500.0, help="Young's modulus")
+add("--nu", type=float, default=0.49)
+add("--unit-weight", type=float, default=0.0)
+add("--K0", type=float, default=1.0, help="earth pressure coefficient at rest")
+add("--alpha", type=float, default=1.0, help="adhesion factor of the interface layer")
+add("--mesh", default="small", help="small, fine, or an XDMF file (the default geometry)")
+add("--formulation", choices=["F", "Fbar"], default="Fbar")
+add("--integration", choices=INTEGRATIONS, default="particles")
+add("--rule", default="child-centroid")
+add("--max-compression", type=float, default=0.5)
+add("--fixed-ground", action="store_true", help="fix the ground surface (a check of depth)")
+add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: first, last)")
+add("--no-xdmf", action="store_true")
+add("--out", type=Path, default=Path("out/screw_pile"))
+add("--paper", action="store_true", help="the fine mesh (twice as fine at the helix)")
+add_checkpoint_arguments(parser)
+args = parser.parse_args()
+if args.paper:
+    args.mesh = "fine"
+comm = MPI.COMM_WORLD
+run = DemoRun(comm, args.out)
+
+# %% [markdown]
+# ## Input, checked before any meshing or solving
+
+# %%
+errors = ArgumentErrors()
+named = args.mesh in PILE_MESHES
+geometry = soil = installation = None
+changes = {
+    "shaft_radius": args.shaft_radius,
+    "helix_radius": args.helix_radius,
+    "plate_thickness": args.helix_thickness,
+    "pitch": args.pitch,
+    "num_helices": args.helices,
+    "helix_spacing": args.helix_spacing,
+    "embedment": args.embedment,
+    "tip": args.tip,
+}
+flags = {
+    "shaft_radius": "--shaft-radius",
+    "helix_radius": "--helix-radius",
+    "plate_thickness": "--helix-thickness",
+    "pitch": "--pitch",
+    "num_helices": "--helices",
+    "helix_spacing": "--helix-spacing",
+    "embedment": "--embedment",
+    "tip": "--tip",
+}
+try:
+    geometry = (PILE_MESHES[args.mesh] if named else base).replace(**changes)
+except ValueError as err:
+    name = str(err).split(":")[1].split("=")[0].strip() if ":" in str(err) else ""
+    errors.append(f"{flags.get(name, name)}: {err}")
+try:
+    soil = pile.Soil(args.c_u, args.cu_gradient, args.E, args.nu, args.unit_weight, args.K0,
+                     args.alpha)  # fmt: skip
+except ValueError as err:
+    errors.append(str(err))
+try:
+    installation = pile.Installation(args.rotation, args.dtheta, args.advance_ratio,
+                                     args.advance_per_rev)  # fmt: skip
+except ValueError as err:
+    errors.append(str(err))
+if geometry is not None and soil is not None and installation is not None:
+    try:
+        pile.check_installation(geometry, soil, installation, args.max_compression)
+    except ValueError as err:
+        errors.append(f"--advance-ratio/--rotation: {err}")
+errors.rule("--rule", args.rule)
+errors.need(0.0 < args.max_compression < 1.0, "--max-compression", "in (0, 1)",
+            args.max_compression)  # fmt: skip
+errors.at_least("--write-every", args.write_every, 0)
+errors.restart_folder(args.restart)
+parameters = {
+    "mesh": str(args.mesh),
+    "ranks": comm.size,
+    "formulation": args.formulation,
+    "integration": args.integration,
+    "rule": args.rule,
+    "geometry": None if geometry is None else asdict(geometry),
+    "soil": None if soil is None else asdict(soil),
+    "advance_ratio": args.advance_ratio,
+    "advance_per_rev": args.advance_per_rev,
+    "rotation_total": args.rotation,
+    "dtheta": args.dtheta,
+    "fixed_ground": args.fixed_ground,
+}
+
+
+def refused(reason: str) -> dict:
+    return {**parameters, "rotation": [], "torque": [], "error": reason}
+
+
+run.check_input(errors, refused)
+restarts = run.find_restarts(args.restart, ["pile"], 10**9, refused,
+                             checkpoint_every=args.checkpoint_every)  # fmt: skip
+
+# %% [markdown]
+# ## Mesh, soil and the pile's motion
+#
+# The committed `small` mesh is read; another geometry is meshed with gmsh.
+
+# %%
+t_mesh = time.perf_counter()
+try:
+    if named and geometry == PILE_MESHES[args.mesh]:
+        msh, cell_tags, facet_tags = load_pile_mesh(comm, args.mesh, generate=True)
+    elif named:
+        msh, cell_tags, facet_tags = create_pile_mesh(comm, geometry)
+    else:
+        msh, cell_tags, facet_tags = load_pile_mesh(comm, Path(args.mesh))
+except (ValueError, RuntimeError) as err:
+    run.refuse(f"--mesh: {err}", refused)
+run.log(f"mesh {args.mesh}: {msh.topology.index_map(3).size_global} parents "
+        f"({time.perf_counter() - t_mesh:.1f} s)")  # fmt: skip
+
+body = pile.pile_body(geometry, installation)
+V = displacement_space(msh)
+bcs = pile.pile_bcs(V, facet_tags, geometry, body)
+if args.fixed_ground:
+    bcs.append(fixed(V, facet_tags.find(geometry.tags()["ground"]), name="ground"))
+particles = pile.soil_particles(msh, cell_tags, facet_tags, geometry, soil, args.rule)
+prob = MPMProblem(
+    msh,
+    particles,
+    soil.material(),
+    V=V,
+    bcs=bcs,
+    formulation=args.formulation,
+    mesh_motion=pile.pile_grid(geometry, body, args.max_compression),
+    gravity=pile.gravity(soil),
+    integration=args.integration,
+    petsc_options_prefix="pile_",
+    on_lost="drop",  # counted and reported
+    max_iterations=30,
+)
+parts = pile.PileParts(prob, facet_tags, geometry)
+totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particles)]))
+
+# %% [markdown]
+# ## The installation
+#
+# With weight, one step with the pile held still first brings the geostatic state into
+# the discrete equilibrium. Then the solver chooses each step's size (`AdaptiveSteps`: it
+# grows while Newton converges in a few solves and the children's strain per step stays
+# below 5 %, up to `--dtheta`), and every step records the torque and vertical force,
+# total and by part, beside the analytical estimate at the current depth.
+
+# %%
+keys = ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
+keys += ("vertical_force_estimate", "particles_crossed", "lost_particles", "volume_change")
+keys += ("newton_solves", "cuts", "step_size", "step_reason", "step_time")
+rec = {k: [] for k in keys} | {"torque_parts": {}, "vertical_force_parts": {}}
+rec.update(failed=None, run_time=0.0)
+controller = AdaptiveSteps(initial=0.25, min_size=1e-3, max_size=1.0, target_solves=5,
+                           max_strain=0.05)  # fmt: skip
+start = 0.0
+if "pile" in restarts:
+    data = prob.restore(run.restart_folder("pile"))
+    rec, start = data["record"], data["done"]
+    controller.set_state(data["controller"])
+    run.log(f"restarted at rotation {start * args.dtheta:.4f} rad")
+elif soil.unit_weight > 0.0:
+    rates = body.angle_per_step, body.translation_per_step
+    body.angle_per_step, body.translation_per_step = 0.0, (0.0, 0.0, 0.0)
+    prob.solve_step()  # geostatic equilibrium, the pile still
+    body.angle_per_step, body.translation_per_step = rates
+    prob.step_index = 0
+writer = None
+if not args.no_xdmf:
+    writer = pile.PileWriter(args.out, msh, particles, "pile")
+    writer.write(prob, start * args.dtheta)
+t0 = time.perf_counter() - rec["run_time"]
+done = [start]
+
+
+def record(result, choice) -> None:
+    """Take one converged step into the record (and checkpoint, write, report)."""
+    done[0] += result.size
+    rotation = done[0] * args.dtheta
+    advance = installation.advance(geometry, rotation)
+    torque, force = pile.pile_resultants(result)
+    t_parts, f_parts = parts.resultants(prob)
+    est = pile.estimates(geometry, soil, installation, advance)
+    now = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particles)]))
+    values = {
+        "rotation": rotation,
+        "depth": geometry.embedment + advance,
+        "torque": torque,
+        "vertical_force": force,
+        "torque_estimate": est["torque"],
+        "vertical_force_estimate": est["vertical_force"],
+        "particles_crossed": result.particles_crossed,
+        "lost_particles": int(totals0[1] - now[1]),
+        "volume_change": float(now[0] / totals0[0] - 1.0),
+        "newton_solves": result.iterations,
+        "cuts": result.cuts,
+        "step_size": result.size * args.dtheta,
+        "step_reason": choice.reason,
+        "step_time": result.wall_time,
+    }
+    for k, v in values.items():
+        rec[k].append(v)
+    for name in t_parts:
+        rec["torque_parts"].setdefault(name, []).append(t_parts[name])
+        rec["vertical_force_parts"].setdefault(name, []).append(f_parts[name])
+    rec["estimate_parts"] = {k: est[k] for k in ("torque_parts", "vertical_force_parts")}
+    rec.update(N_tip=est["N_tip"], N_edge=est["N_edge"], helix_terms=est["helix_terms"])
+    rec["run_time"] = time.perf_counter() - t0
+    step = len(rec["rotation"])
+    run.log(
+        f"step {step:3d} θ = {rotation:.4f} rad, depth {values['depth']:.4f}: T = {torque:.4f} "
+        f"(est. {est['torque']:.4f}), F = {force:.4f} (est. {est['vertical_force']:.4f}), "
+        f"Newton {result.iterations}, size {result.size:.3g} ({choice.reason}), "
+        f"crossed {result.particles_crossed}, {result.wall_time:.1f} s"
+    )
+    k = args.write_every
+    if writer and k > 0 and step % k == 0:
+        writer.write(prob, rotation)
+    if args.checkpoint_every and step % args.checkpoint_every == 0:
+        prob.checkpoint(
+            run.checkpoint_folder("pile"),
+            user_data={"record": rec, "done": done[0], "controller": controller.state()},
+        )
+
+
+try:
+    solve_to(prob, installation.steps, controller, start=start, callback=record,
+             progress=run.rank0)  # fmt: skip
+except (ConvergenceError, LostParticlesError) as err:
+    rec["failed"] = str(err)
+except CheckpointError as err:
+    run.refuse(f"--restart: {err}", refused)
+if writer:
+    writer.write(prob, done[0] * args.dtheta)
+
+# %% [markdown]
+# ## Plots and summary
+
+
+# %%
+def steady(values: list[float], estimate: list[float]) -> dict:
+    """The mean of the last quarter of the run, against the estimate there."""
+    n = max(len(values) // 4, 1)
+    mean, est = float(np.mean(values[-n:])), float(np.mean(estimate[-n:]))
+    return {"mean": mean, "estimate": est, "ratio": mean / est if est else None}
+
+
+section = pile.axial_slab(prob.particles, comm, 0.5 * geometry.size_shaft)
+if run.rank0:
+    summary = {
+        **parameters,
+        "parents": msh.topology.index_map(3).size_global,
+        "particles": int(totals0[1]),
+        **rec,
+        "steady": {
+            "torque": steady(rec["torque"], rec["torque_estimate"]) if rec["torque"] else None,
+            "vertical_force": steady(rec["vertical_force"], rec["vertical_force_estimate"])
+            if rec["torque"]
+            else None,
+        },
+        **run.restart_record({"pile": rec}, restarts),
+        "error": rec["failed"],
+    }
+    summary["pictures"] = pile.figures(args.out, rec, section, geometry)
+    write_json(args.out / "summary.json", summary)
+    if rec["torque"]:
+        s = summary["steady"]
+        print(f"steady torque {s['torque']['mean']:.4f} (estimate {s['torque']['estimate']:.4f}), "
+              f"vertical force {s['vertical_force']['mean']:.4f} "
+              f"(estimate {s['vertical_force']['estimate']:.4f})", flush=True)  # fmt: skip
+if rec["failed"]:
+    run.fail(rec["failed"])
