@@ -16,7 +16,7 @@ from importlib.metadata import PackageNotFoundError, version
 # other order fails to load libmpi.
 from mpi4py import MPI  # noqa: F401  (import order matters)
 
-from fenicsx_mpm import checkpoint, meshes
+from fenicsx_mpm import checkpoint, meshes, pile_mesh
 from fenicsx_mpm.boundary import (
     DisplacementBC,
     fixed,
@@ -82,6 +82,7 @@ __all__ = [
     "meshes",
     "migrate_particles",
     "particle_rule",
+    "pile_mesh",
     "prescribed",
     "prescribed_displacement",
     "prescribed_rotation",

@@ -255,8 +255,10 @@ def test_soil_and_air_volumes(case, request):
     cylinder = math.pi * rho**2 * (g.embedment + g.soil_depth)
     # The facets' sagitta is a sizeable part of the pile's volume: the excess carries it.
     assert abs(excess) > 0.05 * pile_volume(g)
-    assert soil == pytest.approx(cylinder - pile_volume(g) + excess, rel=2e-5)
-    assert abs(soil - (cylinder - pile_volume(g) + excess)) < 1e-3 * pile_volume(g)
+    # Measured: within 5e-5 of the pile's volume. The plates' volume t π (R² − r_s²) is their
+    # faces' area times their thickness normal to them, t cos α; with t instead (the
+    # thin-plate A t) the reference would move by 7e-4 of the pile's volume.
+    assert abs(soil - (cylinder - pile_volume(g) + excess)) < 2e-4 * pile_volume(g)
     air_ref = math.pi * (rho**2 - r_s**2) * g.air_height
     air_excess = radial_excess(wall_air, constant(rho)) + radial_excess(shaft_air, constant(r_s))
     assert air == pytest.approx(air_ref + air_excess, rel=1e-6)
@@ -273,7 +275,7 @@ def test_helix_and_shaft_areas(case, request):
         assert helicoid_area(g) == pytest.approx(math.pi * (R**2 - r_s**2), rel=1e-14)
     for k in range(g.num_helices):
         area = integrate(msh, 1.0 * ds(PILE_HELIX + k))
-        assert area == pytest.approx(plate, rel=5e-3), k
+        assert area == pytest.approx(plate, rel=1e-3), k  # measured: 2e-4 to 3e-4 short
     # The shaft from the top of the tip to the top of the air, less a strip of height t
     # under each plate; its facets, projected radially onto the cylinder, cover exactly that.
     cone = 0.0 if g.tip == "flat" else r_s / math.tan(math.radians(g.cone_angle) / 2)
@@ -316,7 +318,6 @@ def test_zone_planes_on_facets(case, request):
         assert total(straddling_cells(msh, z).size) == 0
     # The facets of each plane tile its section: the disc (less the shaft on z_b) less the
     # circular segments cut off by the wall's chords.
-    dS = ufl.Measure("dS", domain=msh, subdomain_data=facet_tags)
     for tag, hole in ((PILE_ZONE_LOWER, 0.0), (PILE_ZONE_UPPER, g.shaft_radius)):
         nodes = dolfinx.mesh.entities_to_geometry(msh, 2, owned(msh, facet_tags, tag))
         segments = 0.0
@@ -329,7 +330,11 @@ def test_zone_planes_on_facets(case, request):
                     phi = 2 * math.asin(chord / (2 * radius))
                     segments += radius**2 / 2 * (phi - math.sin(phi)) * (1 if radius > hole else -1)
         section = math.pi * (g.soil_radius**2 - hole**2) - total(segments)
-        assert integrate(msh, 1.0 * dS(tag)) == pytest.approx(section, rel=1e-10)
+        x = msh.geometry.x[nodes]  # owned facets: each once over the ranks
+        area = total(
+            0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1).sum()
+        )
+        assert area == pytest.approx(section, rel=1e-10)
     # Another plane between the facets does cut cells.
     assert total(straddling_cells(msh, z_a + 0.5 * g.size_far).size) > 0
     with pytest.raises(ValueError, match="cross the plane z = "):
