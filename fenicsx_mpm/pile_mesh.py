@@ -142,6 +142,13 @@ class PileGeometry:
         size_shaft: Element size at the shaft and the tip.
         size_far: Element size far from the pile.
         size_gradient: Growth of the element size per unit distance from the pile.
+
+    Raises:
+        ValueError: On construction, naming the first bad parameter: a non-positive or
+            non-finite dimension or size, a helix narrower than the shaft or wider than
+            the soil, ``0 < p ≤ t``, a helix overlapping the tip or the next helix, a helix
+            at or above the ground, a zone plane not inside the soil and air or within
+            ``size_helix`` of the ground, the base or the top (slivers of cells).
     """
 
     shaft_radius: float = 0.1

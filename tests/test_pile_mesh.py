@@ -284,7 +284,7 @@ def test_helix_and_shaft_areas(case, request):
     r = np.hypot(x[..., 0], x[..., 1])
     n_r = (n[:, None, 0] * x[..., 0] + n[:, None, 1] * x[..., 1]) / r
     projected = total(np.sum(w * np.abs(n_r) * r_s / r))
-    assert projected == pytest.approx(shaft, rel=2e-3)
+    assert projected == pytest.approx(shaft, rel=1e-4)  # measured: 1e-5 to 1.4e-5
     assert integrate(msh, 1.0 * ds(PILE_SHAFT)) == pytest.approx(shaft, rel=0.05)
     tip = math.pi * r_s**2 if g.tip == "flat" else math.pi * r_s * math.hypot(r_s, cone)
     tip_area = integrate(msh, 1.0 * ds(PILE_TIP))
@@ -435,8 +435,15 @@ def test_load_errors_and_round_trip(mpi_tmp_path, disc):
         tags, tags2 = (cell_tags, cell_tags2) if tag <= PILE_AIR else (facet_tags, facet_tags2)
         assert total(owned(msh2, tags2, tag).size) == total(owned(msh, tags, tag).size)
     comm.barrier()
+    heavy = path.with_suffix(".h5")
     if comm.rank == 0:
-        path.with_suffix(".h5").unlink()
+        heavy.write_bytes(heavy.read_bytes()[:3000])
+    comm.barrier()
+    with pytest.raises(ValueError, match=r"disc.xdmf' could not be read"):
+        load_pile_mesh(comm, path)
+    comm.barrier()
+    if comm.rank == 0:
+        heavy.unlink()
     comm.barrier()
     with pytest.raises(ValueError, match=r"heavy data .* does not exist"):
         load_pile_mesh(comm, path)
@@ -455,3 +462,10 @@ def test_missing_named_mesh_is_explained(monkeypatch, mpi_tmp_path):
     monkeypatch.setattr(pile_mesh, "MESH_DIR", mpi_tmp_path)
     with pytest.raises(ValueError, match=r"pile_fine.xdmf' does not exist \(run meshes/pile.py"):
         load_pile_mesh(MPI.COMM_WORLD, "fine")
+    # generate=True meshes the named geometry instead (here a coarse one, for speed).
+    coarse = PileGeometry(size_helix=0.05, size_shaft=0.1, size_far=0.5)
+    monkeypatch.setitem(pile_mesh.PILE_MESHES, "fine", coarse)
+    msh, cell_tags, _ = load_pile_mesh(MPI.COMM_WORLD, "fine", generate=True)
+    dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags)
+    air = math.pi * (coarse.soil_radius**2 - coarse.shaft_radius**2) * coarse.air_height
+    assert integrate(msh, 1.0 * dx(PILE_AIR)) == pytest.approx(air, rel=0.05)
