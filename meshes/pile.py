@@ -114,13 +114,12 @@ def draw(msh, cell_tags, facet_tags, geometry: PileGeometry, path: Path) -> None
     faces = np.hstack([np.full((len(nodes), 1), 3), nodes]).ravel()
     pile = pyvista.PolyData(msh.geometry.x, faces=faces)
     pile.cell_data["part"] = part
-    keep = pile.cell_centers().points[:, 2] < geometry.z_top - geometry.size_shaft
 
     plotter = pyvista.Plotter(off_screen=True, shape=(1, 2), window_size=(1800, 1000))
     plotter.subplot(0, 0)
     plotter.add_text("pile facets: shaft, tip, helix", font_size=11)
     plotter.add_mesh(
-        pile.extract_cells(np.flatnonzero(keep)),
+        pile,
         scalars="part",
         cmap=["lightgrey", "tan", "steelblue", "seagreen", "indianred"][: len(pile_tags)],
         show_edges=True,
