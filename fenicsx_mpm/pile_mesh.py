@@ -107,7 +107,8 @@ _PILE_NAMES = {
 
 _HELIX_POINTS = 65
 """Points per turn of the spline that carries a helical sweep (the plate's faces then lie
-within about 3e-5 of the exact helicoids for the default dimensions)."""
+within 2e-5 of the exact helicoids and its end faces within 1e-5 rad of ``θ = 0, 2π`` for
+the default dimensions)."""
 
 
 @dataclass(frozen=True)
@@ -322,7 +323,12 @@ def _add_pile(gmsh, g: PileGeometry) -> list[tuple[int, int]]:
             occ.addPoint(r_path * math.cos(a), r_path * math.sin(a), z0 + t / 2 + rise * a)
             for a in angles
         ]
-        wire = occ.addWire([occ.addSpline(points)])
+        # The helix's own tangents at every point: without them the spline's end tangents
+        # turn the last end face by 1e-3 rad.
+        tangents = np.column_stack(
+            [-r_path * np.sin(angles), r_path * np.cos(angles), np.full_like(angles, rise)]
+        )
+        wire = occ.addWire([occ.addSpline(points, tangents=tangents.ravel().tolist())])
         corners = [(r_in, z0), (r_out, z0), (r_out, z0 + t), (r_in, z0 + t)]
         q = [occ.addPoint(x, 0.0, z) for x, z in corners]
         loop = occ.addCurveLoop([occ.addLine(q[i], q[(i + 1) % 4]) for i in range(4)])
@@ -447,7 +453,7 @@ def _build_pile_model(gmsh, g: PileGeometry) -> None:
         (
             "Mesh.OptimizeNetgen",
             1,
-        ),  # small mesh: min dihedral angle 10° → 15°, mean aspect 1.85 → 1.67
+        ),  # small mesh: min dihedral angle 9° → 16°, mean aspect 1.85 → 1.66
     ):
         gmsh.option.setNumber(option, value)
 

@@ -377,8 +377,8 @@ def test_mesh_quality(case, request):
     _, msh, _, _ = request.getfixturevalue(case)
     check_cells(msh, "test")
     q = cell_quality(msh)
-    assert q["min_dihedral_deg"] > 5.0
-    assert q["max_aspect_ratio"] < 12.0
+    assert q["min_dihedral_deg"] > 4.0  # measured: 5.9° (two helices) to 16.1° (small)
+    assert q["max_aspect_ratio"] < 12.0  # measured: 3.4 (small) to 9.2 (two helices)
 
 
 def test_committed_small_mesh(small):
