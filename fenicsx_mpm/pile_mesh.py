@@ -450,10 +450,9 @@ def _build_pile_model(gmsh, g: PileGeometry) -> None:
         ("Mesh.MeshSizeFromCurvature", 0),
         ("Mesh.MeshSizeMax", g.size_far),
         ("Mesh.Optimize", 1),
-        (
-            "Mesh.OptimizeNetgen",
-            1,
-        ),  # small mesh: min dihedral angle 9° → 16°, mean aspect 1.85 → 1.66
+        # Netgen's optimiser on the small mesh: min dihedral angle 9° → 16°, mean aspect
+        # ratio 1.85 → 1.66.
+        ("Mesh.OptimizeNetgen", 1),
     ):
         gmsh.option.setNumber(option, value)
 
