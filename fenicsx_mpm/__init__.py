@@ -18,7 +18,7 @@ from importlib.metadata import PackageNotFoundError, version
 # other order fails to load libmpi.
 from mpi4py import MPI  # noqa: F401  (import order matters)
 
-from fenicsx_mpm import checkpoint, meshes
+from fenicsx_mpm import checkpoint, meshes, pile_mesh
 from fenicsx_mpm.boundary import (
     DisplacementBC,
     fixed,
@@ -70,6 +70,7 @@ __all__ = [
     "fixed",
     "meshes",
     "particle_rule",
+    "pile_mesh",
     "prescribed",
     "prescribed_displacement",
     "prescribed_motion",

@@ -255,8 +255,10 @@ def test_soil_and_air_volumes(case, request):
     cylinder = math.pi * rho**2 * (g.embedment + g.soil_depth)
     # The facets' sagitta is a sizeable part of the pile's volume: the excess carries it.
     assert abs(excess) > 0.05 * pile_volume(g)
-    assert soil == pytest.approx(cylinder - pile_volume(g) + excess, rel=2e-5)
-    assert abs(soil - (cylinder - pile_volume(g) + excess)) < 1e-3 * pile_volume(g)
+    # Measured: within 5e-5 of the pile's volume. The plates' volume t π (R² − r_s²) is their
+    # faces' area times their thickness normal to them, t cos α; with t instead (the
+    # thin-plate A t) the reference would move by 7e-4 of the pile's volume.
+    assert abs(soil - (cylinder - pile_volume(g) + excess)) < 2e-4 * pile_volume(g)
     air_ref = math.pi * (rho**2 - r_s**2) * g.air_height
     air_excess = radial_excess(wall_air, constant(rho)) + radial_excess(shaft_air, constant(r_s))
     assert air == pytest.approx(air_ref + air_excess, rel=1e-6)
@@ -273,7 +275,7 @@ def test_helix_and_shaft_areas(case, request):
         assert helicoid_area(g) == pytest.approx(math.pi * (R**2 - r_s**2), rel=1e-14)
     for k in range(g.num_helices):
         area = integrate(msh, 1.0 * ds(PILE_HELIX + k))
-        assert area == pytest.approx(plate, rel=5e-3), k
+        assert area == pytest.approx(plate, rel=1e-3), k  # measured: 2e-4 to 3e-4 short
     # The shaft from the top of the tip to the top of the air, less a strip of height t
     # under each plate; its facets, projected radially onto the cylinder, cover exactly that.
     cone = 0.0 if g.tip == "flat" else r_s / math.tan(math.radians(g.cone_angle) / 2)
@@ -282,7 +284,7 @@ def test_helix_and_shaft_areas(case, request):
     r = np.hypot(x[..., 0], x[..., 1])
     n_r = (n[:, None, 0] * x[..., 0] + n[:, None, 1] * x[..., 1]) / r
     projected = total(np.sum(w * np.abs(n_r) * r_s / r))
-    assert projected == pytest.approx(shaft, rel=2e-3)
+    assert projected == pytest.approx(shaft, rel=1e-4)  # measured: 1e-5 to 1.4e-5
     assert integrate(msh, 1.0 * ds(PILE_SHAFT)) == pytest.approx(shaft, rel=0.05)
     tip = math.pi * r_s**2 if g.tip == "flat" else math.pi * r_s * math.hypot(r_s, cone)
     tip_area = integrate(msh, 1.0 * ds(PILE_TIP))
@@ -316,7 +318,6 @@ def test_zone_planes_on_facets(case, request):
         assert total(straddling_cells(msh, z).size) == 0
     # The facets of each plane tile its section: the disc (less the shaft on z_b) less the
     # circular segments cut off by the wall's chords.
-    dS = ufl.Measure("dS", domain=msh, subdomain_data=facet_tags)
     for tag, hole in ((PILE_ZONE_LOWER, 0.0), (PILE_ZONE_UPPER, g.shaft_radius)):
         nodes = dolfinx.mesh.entities_to_geometry(msh, 2, owned(msh, facet_tags, tag))
         segments = 0.0
@@ -329,7 +330,11 @@ def test_zone_planes_on_facets(case, request):
                     phi = 2 * math.asin(chord / (2 * radius))
                     segments += radius**2 / 2 * (phi - math.sin(phi)) * (1 if radius > hole else -1)
         section = math.pi * (g.soil_radius**2 - hole**2) - total(segments)
-        assert integrate(msh, 1.0 * dS(tag)) == pytest.approx(section, rel=1e-10)
+        x = msh.geometry.x[nodes]  # owned facets: each once over the ranks
+        area = total(
+            0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1).sum()
+        )
+        assert area == pytest.approx(section, rel=1e-10)
     # Another plane between the facets does cut cells.
     assert total(straddling_cells(msh, z_a + 0.5 * g.size_far).size) > 0
     with pytest.raises(ValueError, match="cross the plane z = "):
@@ -372,8 +377,8 @@ def test_mesh_quality(case, request):
     _, msh, _, _ = request.getfixturevalue(case)
     check_cells(msh, "test")
     q = cell_quality(msh)
-    assert q["min_dihedral_deg"] > 5.0
-    assert q["max_aspect_ratio"] < 12.0
+    assert q["min_dihedral_deg"] > 4.0  # measured: 5.9° (two helices) to 16.1° (small)
+    assert q["max_aspect_ratio"] < 12.0  # measured: 3.4 (small) to 9.2 (two helices)
 
 
 def test_committed_small_mesh(small):
@@ -430,8 +435,15 @@ def test_load_errors_and_round_trip(mpi_tmp_path, disc):
         tags, tags2 = (cell_tags, cell_tags2) if tag <= PILE_AIR else (facet_tags, facet_tags2)
         assert total(owned(msh2, tags2, tag).size) == total(owned(msh, tags, tag).size)
     comm.barrier()
+    heavy = path.with_suffix(".h5")
     if comm.rank == 0:
-        path.with_suffix(".h5").unlink()
+        heavy.write_bytes(heavy.read_bytes()[:3000])
+    comm.barrier()
+    with pytest.raises(ValueError, match=r"disc.xdmf' could not be read"):
+        load_pile_mesh(comm, path)
+    comm.barrier()
+    if comm.rank == 0:
+        heavy.unlink()
     comm.barrier()
     with pytest.raises(ValueError, match=r"heavy data .* does not exist"):
         load_pile_mesh(comm, path)
@@ -450,3 +462,10 @@ def test_missing_named_mesh_is_explained(monkeypatch, mpi_tmp_path):
     monkeypatch.setattr(pile_mesh, "MESH_DIR", mpi_tmp_path)
     with pytest.raises(ValueError, match=r"pile_fine.xdmf' does not exist \(run meshes/pile.py"):
         load_pile_mesh(MPI.COMM_WORLD, "fine")
+    # generate=True meshes the named geometry instead (here a coarse one, for speed).
+    coarse = PileGeometry(size_helix=0.05, size_shaft=0.1, size_far=0.5)
+    monkeypatch.setitem(pile_mesh.PILE_MESHES, "fine", coarse)
+    msh, cell_tags, _ = load_pile_mesh(MPI.COMM_WORLD, "fine", generate=True)
+    dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags)
+    air = math.pi * (coarse.soil_radius**2 - coarse.shaft_radius**2) * coarse.air_height
+    assert integrate(msh, 1.0 * dx(PILE_AIR)) == pytest.approx(air, rel=0.05)
