@@ -16,8 +16,9 @@ linear tetrahedra in the analysis.
   unstructured triangles inside and outside) extruded in ``z``. The width of the first
   layer of children is the narrowest possible discrete shear band, which sets how close
   the limit torque comes to ``2π r_v² H c_u``.
-* :func:`load_vane_mesh` reads the committed copies in ``meshes/`` (``vane_coarse.xdmf``,
-  ``vane_paper.xdmf``, ``vane_layered.xdmf``), written by ``meshes/vane.py``, or
+* :func:`load_vane_mesh` reads the committed copies shipped with the package in
+  :data:`MESH_DIR` (``vane_coarse.xdmf``, ``vane_paper.xdmf``, ``vane_layered.xdmf``,
+  ``vane_layered-small.xdmf``), written by ``meshes/vane.py`` of the source tree, or
   generates a mesh when its file is missing.
 """
 
@@ -58,8 +59,12 @@ __all__ = [
     "write_mesh_with_tags",
 ]
 
-MESH_DIR: Path = Path(__file__).resolve().parent.parent / "meshes"
-"""Folder of the committed meshes (``meshes/`` at the top of the source tree)."""
+MESH_DIR: Path = Path(__file__).resolve().parent / "data" / "meshes"
+"""Folder of the committed meshes, shipped with the package (``fenicsx_mpm/data/meshes/``).
+
+It is package data, so an installed package (``pip install .``) reads the same files as a
+source checkout; ``meshes/`` at the top of the source tree holds the gmsh scripts that write
+them (``meshes/vane.py``)."""
 
 CUBE_TAGS: dict[str, int] = {"x0": 1, "x1": 2, "y0": 3, "y1": 4, "z0": 5, "z1": 6}
 """Facet tag of each face of the cube: ``x0`` is ``x = 0``, ``y1`` is ``y = edge``, etc."""
@@ -628,10 +633,10 @@ def load_vane_mesh(
     Args:
         comm: Communicator of the mesh.
         name: ``"coarse"``, ``"paper"``, ``"layered"`` or ``"layered-small"`` (the files
-            ``meshes/vane_<name>.xdmf``), or the
+            ``vane_<name>.xdmf`` in :data:`MESH_DIR`), or the
             path of an XDMF file written by :func:`write_mesh_with_tags`.
         generate: For a named mesh whose file is missing, generate it with gmsh (and try to
-            write it to ``meshes/`` for the next time) instead of raising.
+            write it to :data:`MESH_DIR` for the next time) instead of raising.
 
     Returns:
         ``(msh, cell_tags, facet_tags)`` with the tag ids of :data:`VANE_TAGS`.

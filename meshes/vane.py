@@ -1,13 +1,15 @@
 """Generate the vane shear mesh (Griffiths & Lane 1990 set-up) and write it as XDMF.
 
-    python meshes/vane.py --size coarse     # -> meshes/vane_coarse.xdmf/.h5
-    python meshes/vane.py --size paper      # -> meshes/vane_paper.xdmf/.h5
-    python meshes/vane.py --size layered    # -> meshes/vane_layered.xdmf/.h5 (thin layers at r_v)
+    python meshes/vane.py --size coarse     # -> fenicsx_mpm/data/meshes/vane_coarse.xdmf/.h5
+    python meshes/vane.py --size paper      # -> fenicsx_mpm/data/meshes/vane_paper.xdmf/.h5
+    python meshes/vane.py --size layered    # -> .../vane_layered.xdmf/.h5 (thin layers at r_v)
     python meshes/vane.py --size 1.0 --out /tmp/vane.xdmf
     python meshes/vane.py --size layered --png demos/vane_mesh_layered.png   # and a picture
 
 The mesh holds the P2 parents (linear tets); the analysis splits each into 8 children.
-Prints the cell count and the generation time as JSON.
+Prints the cell count and the generation time as JSON. Named meshes are written to
+``fenicsx_mpm/data/meshes/`` (``fenicsx_mpm.meshes.MESH_DIR``), where they ship with the
+package as package data.
 """
 
 import argparse
