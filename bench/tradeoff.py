@@ -353,7 +353,9 @@ def _extract(spec: dict, summary: dict, meshes: dict) -> dict:
             "extra": {"max_spread": max(spreads) if spreads else None,
                       "max_spread_over_tau_y": max(spreads) / 489.898 if spreads else None,
                       "max_rel_error_mean_plastic": res.get("max_rel_error_mean_plastic"),
-                      "converged_steps": res["converged_steps"]},
+                      "converged_steps": res["converged_steps"],
+                      **{key: [st[key] for st in res["steps"]] for key in (
+                          "stretch", "tau22_mean", "tau22_min", "tau22_max", "reaction_top")}},
         }  # fmt: skip
     if problem == "vane":
         f = s["formulation"]
