@@ -2,10 +2,11 @@
 #   make demo   - set up .venv (once) and run the main demo at its small default size
 #   make test   - set up .venv (once) and run the test suite serially and on 2 MPI ranks
 #   make test-mpi3 - the MPI-sensitive tests on 3 ranks (run by .ci/run)
-# With an existing DOLFINx 0.11 (conda-forge, Docker): make test EXTRAS=test,demos VENV_FLAGS=--system-site-packages
+#   make docs   - the documentation site (Sphinx + MyST, warnings as errors) into docs/_build/html
+# With an existing DOLFINx 0.11 (conda-forge, Docker): make test EXTRAS=test,demos,lint,docs VENV_FLAGS=--system-site-packages
 
 VENV ?= .venv
-EXTRAS ?= dolfinx,test,demos,lint
+EXTRAS ?= dolfinx,test,demos,lint,docs
 VENV_FLAGS ?=
 comma := ,
 PY := $(VENV)/bin/python
@@ -13,7 +14,7 @@ STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 NP ?= 2
 OUT ?= out
 
-.PHONY: setup demo test test-serial test-mpi test-mpi3 lint bench clean
+.PHONY: setup demo test test-serial test-mpi test-mpi3 lint docs bench clean
 
 setup: $(STAMP)
 
@@ -50,11 +51,15 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 
+# The demo pages are made from demos/*.py at build time and never executed.
+docs: $(STAMP)
+	$(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
+
 bench: $(STAMP)
 	$(PY) bench/search.py --quick --out $(OUT)/bench_search.json
 
 clean:
-	rm -rf $(VENV) $(OUT)
+	rm -rf $(VENV) $(OUT) docs/_build docs/generated docs/demos/generated
 
 # The speed–accuracy study (bench/tradeoff.py --full: 59 minutes measured on the shared
 # 2-core machine) and its report (bench/REPORT.md, bench/figures/), from the committed code.

@@ -1,0 +1,174 @@
+"""Sphinx extension: the demo gallery, built from the jupytext percent scripts in ``demos/``.
+
+At ``builder-inited`` every ``demos/demo_*.py`` is read with jupytext and written as a
+notebook without outputs to ``docs/demos/generated/``; myst-nb renders it with execution
+off, so the docs never run a demo. A last cell shows the demo's committed figures
+(``demos/*.png``, copied beside the notebook) with how and when they were made: the
+command is in :data:`FIGURES`, the date is the figure's last commit. ``demos/README.md``
+and ``demos/VANE.md`` (the results and the vane investigation) are copied beside them.
+
+To add a demo to the gallery: commit ``demos/demo_<scene>.py``, add its figures to
+:data:`FIGURES` and its name to the toctree of ``docs/demos/index.md``.
+"""
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import jupytext
+import nbformat
+
+ROOT = Path(__file__).resolve().parents[2]
+DEMOS = ROOT / "demos"
+OUT = ROOT / "docs" / "demos" / "generated"
+
+FIGURES: dict[str, list[tuple[str, str, str]]] = {
+    "demo_uniaxial_stretch": [
+        (
+            "stretch_tau22.png",
+            "τ₂₂ over the particles against the stretch, F and F̄, the paper's 11 points "
+            "assigned to one child each (``--rule paper11``), with the analytical curve",
+            "`python demos/demo_uniaxial_stretch.py --paper --rule paper11`",
+        ),
+    ],
+    "demo_vane_shear": [
+        (
+            "vane_torque_paper.png",
+            "Torque against rotation on the paper-scale layered mesh (11 424 parents), F and F̄",
+            "`mpiexec -n 2 python demos/demo_vane_shear.py --paper --no-xdmf`",
+        ),
+        (
+            "vane_torque_isotropic.png",
+            "Torque against rotation on the isotropic gmsh mesh of the paper's size",
+            "`mpiexec -n 2 python demos/demo_vane_shear.py --mesh paper --steps 40 "
+            "--late-after 20 --dtheta-late 1e-4 --no-xdmf`",
+        ),
+        (
+            "vane_torque_default.png",
+            "Torque and the radial profile of the plastic strain on the coarse mesh",
+            "the demo's default run of the time: the coarse mesh to 3e-4 rad "
+            "(`--mesh coarse`; demos/VANE.md §3)",
+        ),
+        (
+            "vane_soil_Fbar_coarse.png",
+            "Plastic strain on the mid-height section, F̄, coarse mesh (white: r = r_v)",
+            "the same run as the figure above",
+        ),
+        (
+            "vane_torque_fine.png",
+            "Torque against rotation on a finer cruciform mesh (45 647 parents, F̄)",
+            "a run on a mesh of `create_vane_mesh(size_factor=0.805, tip_size=0.07)`, 2 ranks "
+            "(demos/VANE.md §5)",
+        ),
+        (
+            "vane_mesh_layered.png",
+            "The bottom face of the layered vane mesh, whole and near a tip",
+            "`python meshes/vane.py --size layered --png demos/vane_mesh_layered.png`",
+        ),
+    ],
+    "demo_vane_large_rotation": [
+        (
+            "vane_large_torque.png",
+            "Torque and particles crossed against rotation, the vane turned to 0.5 rad",
+            "`mpiexec -n 2 python demos/demo_vane_large_rotation.py --no-xdmf`",
+        ),
+        (
+            "vane_large_section_Fbar.png",
+            "Particles of the mid-height slab coloured by plastic strain at 0.01, 0.1, 0.25 "
+            "and 0.5 rad (F̄)",
+            "`mpiexec -n 2 python demos/demo_vane_large_rotation.py --no-xdmf`",
+        ),
+        (
+            "vane_large_long_torque.png",
+            "The same run continued to 0.875 rad",
+            "`mpiexec -n 2 python demos/demo_vane_large_rotation.py --formulation Fbar "
+            "--target 1.5708 --restart <the 0.5 rad run> --checkpoint-every 20`",
+        ),
+        (
+            "vane_large_paper_torque.png",
+            "Paper scale (365 568 particles) to 0.155 rad",
+            "`mpiexec -n 2 python demos/demo_vane_large_rotation.py --paper --formulation Fbar "
+            "--checkpoint-every 10 --report-every 5`",
+        ),
+    ],
+}
+"""Committed figures of each demo: ``(file in demos/, caption, the command that made it)``."""
+
+NOTE = (
+    "These figures are committed files (`demos/*.png`); the documentation does not run the "
+    "demos. Each was written by the demo (or script) run named under it, on the 2-core "
+    "development machine, and last changed in the commit of the date given. Running the "
+    "command writes the same figure to the run's `--out` folder."
+)
+
+
+def _commit_date(path: Path) -> str:
+    """Date (YYYY-MM-DD) of the last commit that changed ``path``, or ``"not committed"``."""
+    try:
+        out = subprocess.run(
+            ["git", "log", "-1", "--format=%cs", "--", str(path)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=False,
+        ).stdout.strip()
+    except OSError:
+        out = ""
+    return out or "not committed"
+
+
+def _figure_cell(name: str) -> nbformat.NotebookNode | None:
+    figures = FIGURES.get(name, [])
+    if not figures:
+        return None
+    lines = ["## Committed figures", "", NOTE, ""]
+    for png, caption, command in figures:
+        shutil.copy2(DEMOS / png, OUT / png)
+        lines += [
+            f"![{caption.replace('`', '')}]({png})",
+            "",
+            f"*{caption}.* Made by: {command}. Committed {_commit_date(DEMOS / png)}.",
+            "",
+        ]
+    return nbformat.v4.new_markdown_cell("\n".join(lines))
+
+
+def write_demo_pages() -> list[Path]:
+    """Write a notebook for every demo and copy the demos' result pages; return the notebooks."""
+    OUT.mkdir(parents=True, exist_ok=True)
+    written = []
+    for script in sorted(DEMOS.glob("demo_*.py")):
+        nb = jupytext.read(script, fmt="py:percent")
+        command = f"python demos/{script.name}"
+        nb.cells.insert(
+            1,
+            nbformat.v4.new_markdown_cell(
+                f"Source: `demos/{script.name}`. Run it with `{command} --help` for its "
+                "options; the code cells below are the script, shown without running it."
+            ),
+        )
+        cell = _figure_cell(script.stem)
+        if cell is not None:
+            nb.cells.append(cell)
+        nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3"}
+        nb.metadata["language_info"] = {"name": "python"}
+        target = OUT / f"{script.stem}.ipynb"
+        nbformat.write(nb, target)
+        written.append(target)
+    for page in ("README.md", "VANE.md"):
+        text = (DEMOS / page).read_text()
+        (OUT / ("results.md" if page == "README.md" else "vane.md")).write_text(text)
+    for png in DEMOS.glob("*.png"):  # figures the result pages show
+        shutil.copy2(png, OUT / png.name)
+    return written
+
+
+def _on_builder_inited(app) -> None:
+    write_demo_pages()
+
+
+def setup(app):
+    """Register the page generation."""
+    app.connect("builder-inited", _on_builder_inited)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}
