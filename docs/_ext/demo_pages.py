@@ -7,8 +7,8 @@ off, so the docs never run a demo. A last cell shows the demo's committed figure
 command is in :data:`FIGURES`, the date is the figure's last commit. ``demos/README.md``
 and ``demos/VANE.md`` (the results and the vane investigation) are copied beside them.
 
-To add a demo to the gallery: commit ``demos/demo_<scene>.py``, add its figures to
-:data:`FIGURES` and its name to the toctree of ``docs/demos/index.md``.
+To add a demo to the gallery: commit ``demos/demo_<scene>.py`` (the gallery's toctree picks
+up every ``demo_*`` page) and its figures, and list the figures in :data:`FIGURES`.
 """
 
 import shutil
@@ -156,9 +156,11 @@ def write_demo_pages() -> list[Path]:
         target = OUT / f"{script.stem}.ipynb"
         nbformat.write(nb, target)
         written.append(target)
-    for page in ("README.md", "VANE.md"):
-        text = (DEMOS / page).read_text()
-        (OUT / ("results.md" if page == "README.md" else "vane.md")).write_text(text)
+    results = (DEMOS / "README.md").read_text()
+    if results.startswith("# Demos\n"):  # the folder's title; here it is the results page
+        results = "# Demo results" + results[len("# Demos") :]
+    (OUT / "results.md").write_text(results)
+    (OUT / "vane.md").write_text((DEMOS / "VANE.md").read_text())
     for png in DEMOS.glob("*.png"):  # figures the result pages show
         shutil.copy2(png, OUT / png.name)
     return written
