@@ -101,7 +101,7 @@ def test_stretch_error_is_the_mean_against_E_ln_lambda(quick):
         exact = _tau22_exact(np.array(x["stretch"]))
         error = np.max(np.abs(np.array(x["tau22_mean"]) - exact) / exact)
         assert row["error"] == pytest.approx(error, rel=1e-12, abs=1e-15), row["id"]
-    # The paper's 11 points do not integrate the children exactly (README: 28–62 % off).
+    # The paper's 11 points do not integrate the children exactly (docs/settings.md: 28–62 % off).
     (paper,) = _rows(quick, "stretch", rule="paper11")
     assert 0.1 < paper["error"] < 1.0
 
