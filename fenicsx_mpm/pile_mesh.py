@@ -15,8 +15,9 @@ into 8 children by the displacement space.
 * :func:`straddling_cells` / :func:`check_zone_planes`: cells crossing a horizontal plane
   (none may cross the zone planes of the zoned moving mesh).
 * :func:`cell_quality`: minimum dihedral angle and maximum aspect ratio of the cells.
-* :func:`load_pile_mesh` reads the committed copies ``meshes/pile_<name>.xdmf`` written by
-  ``meshes/pile.py`` (:data:`PILE_MESHES`).
+* :func:`load_pile_mesh` reads the committed copies ``pile_<name>.xdmf`` in
+  :data:`~fenicsx_mpm.meshes.MESH_DIR` (package data), written by ``meshes/pile.py``
+  (:data:`PILE_MESHES`).
 
 Coordinates: the axis of the pile is ``z`` (up), the ground is ``z = 0``, the tip's
 lowest point is at ``z = -embedment``. Helix ``k`` (``k = 0`` the lowest) is a
@@ -617,7 +618,7 @@ def load_pile_mesh(
 
     Args:
         comm: Communicator of the mesh.
-        name: A named mesh of :data:`PILE_MESHES` (the file ``meshes/pile_<name>.xdmf``,
+        name: A named mesh of :data:`PILE_MESHES` (the file ``MESH_DIR/pile_<name>.xdmf``,
             of the geometry ``PILE_MESHES[name]``), or the path of an XDMF file written by
             :func:`~fenicsx_mpm.meshes.write_mesh_with_tags`.
         generate: For a named mesh whose file is missing, generate it with gmsh (not

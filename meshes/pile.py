@@ -1,7 +1,7 @@
 """Generate a screw-pile mesh (soil and air around a wished-in-place pile) and write it as XDMF.
 
-    python meshes/pile.py                          # -> meshes/pile_small.xdmf/.h5/.json
-    python meshes/pile.py --name fine              # -> meshes/pile_fine.xdmf/.h5/.json
+    python meshes/pile.py                 # -> fenicsx_mpm/data/meshes/pile_small.xdmf/.h5/.json
+    python meshes/pile.py --name fine     # -> fenicsx_mpm/data/meshes/pile_fine.xdmf/.h5/.json
     python meshes/pile.py --png meshes/pile_small.png   # and a picture
     python meshes/pile.py --set pitch=0 --set tip=flat --out /tmp/disc.xdmf
 
