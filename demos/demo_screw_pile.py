@@ -69,8 +69,8 @@ add("--embedment", type=float, default=base.embedment, help="depth of the tip")
 add("--tip", choices=["flat", "cone"], default=base.tip)
 add("--advance-ratio", type=float, default=1.0, help="advance per revolution / pitch")
 add("--advance-per-rev", type=float, default=None, help="advance per revolution (overrides AR)")
-add("--rotation", type=float, default=0.6, help="total rotation (rad)")
-add("--dtheta", type=float, default=0.03, help="largest rotation per step (rad)")
+add("--rotation", type=float, default=0.06, help="total rotation (rad)")
+add("--dtheta", type=float, default=0.006, help="largest rotation per step (rad)")
 add("--c-u", type=float, default=1.0, help="undrained strength at the ground")
 add("--cu-gradient", type=float, default=0.0, help="increase of c_u per unit depth")
 add("--E", type=float, default=500.0, help="Young's modulus")
@@ -219,8 +219,9 @@ totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particl
 # With weight, one step with the pile held still first brings the geostatic state into
 # the discrete equilibrium. Then the solver chooses each step's size (`AdaptiveSteps`: it
 # grows while Newton converges in a few solves and the children's strain per step stays
-# below 5 %, up to `--dtheta`), and every step records the torque and vertical force,
-# total and by part, beside the analytical estimate at the current depth.
+# below 10 %, the largest being at the corners of the helix's end faces, up to
+# `--dtheta`), and every step records the torque and vertical force, total and by part,
+# beside the analytical estimate at the current depth.
 
 # %%
 keys = ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
@@ -229,7 +230,7 @@ keys += ("newton_solves", "cuts", "step_size", "step_reason", "step_time")
 rec = {k: [] for k in keys} | {"torque_parts": {}, "vertical_force_parts": {}}
 rec.update(failed=None, run_time=0.0)
 controller = AdaptiveSteps(initial=0.25, min_size=1e-3, max_size=1.0, target_solves=5,
-                           max_strain=0.05)  # fmt: skip
+                           max_strain=0.1)  # fmt: skip
 start = 0.0
 if "pile" in restarts:
     data = prob.restore(run.restart_folder("pile"))

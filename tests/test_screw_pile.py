@@ -1,0 +1,103 @@
+"""The screw-pile demo: input refused before any work, and a short installation checked.
+
+The checks of the short run are independent of the code that reports them: the parts'
+torques and forces are summed from disjoint node sets (``scenes.pile.PileParts``) and
+must add up to the whole pile's condition (the problem's own resultant); the depth must be
+the embedment plus the advance ``AR p θ / 2π``; no particle may be lost and the nearly
+incompressible soil keeps its volume. The estimate is checked against the formulas of the
+analytical decomposition written out here.
+"""
+
+import math
+import re
+
+import numpy as np
+import pytest
+from demo_runs import run_demo
+
+from fenicsx_mpm.pile_mesh import PILE_MESHES
+from fenicsx_mpm.scenes import pile
+
+DEMO = "demo_screw_pile.py"
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--helix-radius", "2.0"], "--helix-radius.*wider than the soil"),
+        (["--advance-ratio", "40", "--rotation", "6.3"], "squeeze the compressing zone"),
+    ],
+)
+def test_demo_refuses_bad_input_before_any_work(tmp_path, args, match):
+    proc, summary = run_demo(DEMO, tmp_path, *args, status=1, timeout=120)
+    assert "demo_screw_pile.py: error:" in proc.stderr
+    assert re.search(match, summary["error"]), summary["error"]
+    assert summary["torque"] == []
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: PILE_MESHES["small"].replace(helix_radius=2.0), "helix_radius.*wider than"),
+        (lambda: PILE_MESHES["small"].replace(pitch=0.01), "pitch.*must exceed plate_thick"),
+        (lambda: PILE_MESHES["small"].replace(embedment=0.1), "embedment.*above the ground"),
+        (lambda: pile.Soil(c_u=1.0, cu_gradient=-5.0).check_depth(1.2), "positive at every"),
+        (lambda: pile.Soil(alpha=1.5), r"alpha must be in \(0, 1\]"),
+        (lambda: pile.Soil(nu=0.5), r"nu must be in \(-1, 0.5\)"),
+        (
+            lambda: pile.check_installation(
+                PILE_MESHES["small"], pile.Soil(), pile.Installation(6.3, 0.01, 40.0), 0.5
+            ),
+            "squeeze the compressing zone",
+        ),
+        (lambda: pile.Installation(rotation=-1.0), "rotation must be finite and > 0"),
+    ],
+)
+def test_bad_pile_input_names_the_parameter(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_estimate_is_the_analytical_decomposition():
+    g = PILE_MESHES["small"]
+    soil = pile.Soil(c_u=2.0)
+    inst = pile.Installation(rotation=1.0, dtheta=0.01, advance_ratio=1.0)
+    est = pile.estimates(g, soil, inst)
+    rs, R, t, p, cu = g.shaft_radius, g.helix_radius, g.plate_thickness, g.pitch, 2.0
+    faces = 2 * (2 * math.pi / 3) * cu * (R**3 - rs**3)
+    rim = 2 * math.pi * R**2 * t * cu
+    edge = pile.N_EDGE * cu * t * (R - rs) * (R + rs) / 2
+    assert est["torque_parts"]["helix_0"] == pytest.approx(faces + rim + edge, rel=1e-12)
+    L = g.embedment - g.tip_height
+    beta = math.atan(p / (2 * math.pi * rs))
+    assert est["torque_parts"]["shaft"] == pytest.approx(
+        2 * math.pi * rs**2 * L * cu * math.cos(beta)
+    )
+    assert est["vertical_force_parts"]["shaft"] == pytest.approx(
+        2 * math.pi * rs * L * cu * math.sin(beta)
+    )
+    assert est["vertical_force_parts"]["tip"] == pytest.approx(9.0 * cu * math.pi * rs**2)
+    assert est["helix_terms"]["helix_0"]["faces_force"] == pytest.approx(2 * cu * p * (R - rs))
+
+
+def test_short_installation(tmp_path):
+    _, s = run_demo(
+        DEMO, tmp_path, "--rotation", "0.004", "--dtheta", "0.002", "--no-xdmf", timeout=600
+    )
+    assert s["error"] is None
+    n = len(s["rotation"])
+    assert n >= 2 and s["rotation"][-1] == pytest.approx(0.004, rel=1e-9)
+    g = PILE_MESHES["small"]
+    depth = g.embedment + np.array(s["rotation"]) * g.pitch / (2 * math.pi)
+    np.testing.assert_allclose(s["depth"], depth, rtol=1e-12)
+    for key in ("torque", "vertical_force"):
+        parts = np.sum([v for v in s[f"{key}_parts"].values()], axis=0)
+        np.testing.assert_allclose(parts, s[key], rtol=1e-9, atol=1e-12)
+    assert set(s["torque_parts"]) == {"shaft", "helix_0", "tip"}
+    assert all(np.diff(s["torque"]) > 0) and s["torque"][0] > 0  # the elastic rise
+    assert s["torque"][-1] < 1.5 * s["torque_estimate"][-1]
+    assert max(s["lost_particles"]) == 0
+    assert max(abs(v) for v in s["volume_change"]) < 1e-3
+    for key in ("newton_solves", "cuts", "step_size", "step_reason", "particles_crossed"):
+        assert len(s[key]) == n
