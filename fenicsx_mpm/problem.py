@@ -364,8 +364,12 @@ class MPMProblem:
             raise ValueError(f"MPMProblem: particles: {errors[0]}")
         return particles
 
-    def _synchronise_bc(self, bc: DisplacementBC) -> DisplacementBC:
-        """Make every rank that holds a constrained node (owned or ghost) know it."""
+    def synchronise_bc(self, bc: DisplacementBC) -> DisplacementBC:
+        """The condition with every node any rank constrains, on each rank holding it.
+
+        Collective. A node seen as constrained by one rank's facets is then constrained on
+        every rank that holds it (owned or ghost), so node sets agree across ranks.
+        """
         imap = self.V.dofmap.index_map
         marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
         marker.array[:] = 0
@@ -411,7 +415,7 @@ class MPMProblem:
                 raise ValueError(
                     f"set_bcs: boundary condition {bc.name!r} prescribes non-finite increments"
                 )
-        self.bcs = [self._synchronise_bc(bc) for bc in bcs]
+        self.bcs = [self.synchronise_bc(bc) for bc in bcs]
         owned = self._num_owned_nodes * 3
         self._constrained = np.zeros(owned, dtype=bool)
         for bc in self.bcs:

@@ -271,7 +271,7 @@ class PileParts:
         taken = np.zeros(0, dtype=np.int32)
         self.nodes: dict[str, np.ndarray] = {}
         for name in reversed(list(parts)):  # tip, helices (top down), shaft
-            bc = prob._synchronise_bc(fixed(prob.V, facet_tags.find(parts[name]), name=name))
+            bc = prob.synchronise_bc(fixed(prob.V, facet_tags.find(parts[name]), name=name))
             mine = np.setdiff1d(bc.nodes, taken)
             taken = np.union1d(taken, bc.nodes)
             self.nodes[name] = mine[mine < owned]
