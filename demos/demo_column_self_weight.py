@@ -56,6 +56,7 @@ import numpy as np
 
 from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun
 from fenicsx_mpm.io import write_json
+from fenicsx_mpm.problem import INTEGRATIONS
 from fenicsx_mpm.scenes.column import Column, refinement_study
 
 # %%
@@ -79,6 +80,12 @@ add("--steps", type=int, default=4, help="load steps (gravity ramped)")
 add("--refinements", type=int, nargs="+", default=[2, 4, 8], help="N = l₀ / h")
 add("--rule", default="child-centroid", help="particle rule")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
+add(
+    "--integration",
+    choices=INTEGRATIONS,
+    default="particles",
+    help="how the children are integrated (MPMProblem(integration=...))",
+)
 add("--paper", action="store_true", help="N = 2, 4, 8, 16")
 add("--no-progress", action="store_true", help="no progress bar")
 add("--out", type=Path, default=Path("out/column_self_weight"))
@@ -95,6 +102,7 @@ run = DemoRun(comm, args.out, indent=2)
 
 # %%
 keys = ("height", "width", "E", "rho", "load", "small_load", "steps", "refinements", "rule")
+keys += ("integration",)
 parameters = {**{k: getattr(args, k) for k in keys}, "ranks": comm.size}
 errors = ArgumentErrors()
 for flag in ("--height", "--width", "--E", "--rho"):
@@ -131,10 +139,18 @@ results, finest, failures = refinement_study(
     formulations,
     args.refinements,
     particle_file=lambda form: args.out / f"column_{form}_particles.xdmf",
+    integration=args.integration,
 )
 small = None
 if args.small_load > 0:
-    small, _, more = refinement_study(comm, column, args.small_load, formulations, args.refinements)
+    small, _, more = refinement_study(
+        comm,
+        column,
+        args.small_load,
+        formulations,
+        args.refinements,
+        integration=args.integration,
+    )
     failures += more
 elapsed = time.perf_counter() - t0
 

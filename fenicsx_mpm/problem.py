@@ -63,7 +63,7 @@ __all__ = [
 SEARCH_LOG_LENGTH = 10
 """How many (sub)steps' search results ``MPMProblem.search_statistics`` keeps."""
 
-INTEGRATIONS = ("particles", "filled")
+INTEGRATIONS = ("particles", "filled", "mixed")
 """The ways of integrating the children (``MPMProblem(integration=...)``)."""
 
 PREDICTORS = ("extrapolated", "linear")
@@ -159,7 +159,9 @@ class MPMProblem:
             without particles gets a point at its centroid carrying the parent's mean
             history). ``"filled"`` removes the cell-crossing error where the material
             fills the mesh (a confined soil, as in the vane test); at a free surface it
-            would count a parent's empty part as material.
+            would count a parent's empty part as material. ``"mixed"`` integrates a parent
+            as ``"filled"`` where the material fills it and as ``"particles"`` where it
+            does not (a free surface; :func:`~fenicsx_mpm.step_assembly.filled_parents`).
         search: Particle locator with ``locate(x, cells)`` (default: the walking search).
         on_lost: ``"raise"`` or ``"drop"`` (with a warning) for particles leaving the mesh.
         form_compiler_options: Passed to FFCx.
@@ -542,7 +544,7 @@ class MPMProblem:
                 grid_nodes=x_nodes,
                 gravity=self.gravity,
                 timings=self.timings,
-                filled=self.integration == "filled",
+                integration=self.integration,
             )
 
     def _attempt(self, fraction: float, attempts: list, out: dict, *, extrapolate: bool):
@@ -655,7 +657,8 @@ class MPMProblem:
                 self.particles = migrate_particles(
                     self.msh, self.particles, motion=frame, on_lost=self.on_lost
                 )
-        if self.integration == "filled" and self.formulation == "Fbar" and not self.small_strain:
+        fills = self.integration in ("filled", "mixed")
+        if fills and self.formulation == "Fbar" and not self.small_strain:
             # Particles that crossed into a patch bring their own volumetric history, which
             # the patch's single ΔJ̄ could never relax (Newton then stalls): give them the
             # patch's. Without crossing every particle of a patch has it already.

@@ -36,7 +36,7 @@ from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import CHILD_NODES
 from fenicsx_mpm.timing import Timings
 
-__all__ = ["ChildSums", "StepFailure", "StepSystem"]
+__all__ = ["FILL_FRACTION", "ChildSums", "StepFailure", "StepSystem", "filled_parents"]
 
 _ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
 
@@ -95,11 +95,14 @@ class StepSystem:
         grid_nodes: Grid nodes at the start of the step, ``shape=(num_nodes, 3)``.
         gravity: Body force per unit mass, or ``None``.
         timings: Where the time of each part is added.
-        filled: Integrate every child of a parent holding particles over its whole volume
-            (see :func:`_integration_points`); otherwise each particle over its own.
+        integration: ``"particles"`` (each particle over its own volume), ``"filled"``
+            (every child of a parent holding particles over its whole volume, see
+            :func:`_integration_points`) or ``"mixed"`` (filled where the material fills
+            the parent, see :func:`filled_parents`).
 
     Attributes:
         cells: Active parents (holding particles), sorted.
+        filled: Which active parents are integrated over their whole volume.
         free: Owned free DOFs (active, unconstrained), local indices.
         active: Mask of owned active DOFs.
         is_free: The free DOFs as a PETSc index set (global numbering).
@@ -122,7 +125,7 @@ class StepSystem:
         grid_nodes: np.ndarray,
         gravity: np.ndarray | None,
         timings: Timings,
-        filled: bool = False,
+        integration: str = "particles",
     ):
         self.forms, self.particles, self.materials = forms, particles, materials
         self.msh, self.V = forms.V.mesh, forms.V
@@ -144,7 +147,17 @@ class StepSystem:
             self._Pg = _inv3(Fg, grid_J)
         # The particle volume each child holds (the weight of the F̄ patch average).
         held = np.bincount(slot, weights=p.volume, minlength=nslots)
-        points = _integration_points(p, slot, held, self.vol_child[:, 0] * grid_J, filled)
+        volume = self.vol_child[:, 0] * grid_J  # of each active child, at the start
+        fill = filled_parents(
+            integration,
+            self.V,
+            self.cells,
+            held.reshape(-1, 8).sum(axis=1),
+            volume.reshape(-1, 8).sum(axis=1),
+        )
+        self.filled = fill
+        self._fill_slot = np.repeat(fill, 8)
+        points = _integration_points(p, slot, held, volume, self._fill_slot)
         self.num_particles = len(p)
         self.num_virtual = points["slot"].size - len(p)
         self.sums = ChildSums(points["slot"], nslots)
@@ -154,12 +167,11 @@ class StepSystem:
         self._be_n, self._eps_p_n = points["be"][order], points["eps_p"][order]
         self._volume0 = np.ascontiguousarray(points["volume0"][order])
         self._material = points["material"][order]
-        if filled:
-            self.weight = self.vol_child[:, 0] * grid_J
-        else:
-            self.weight = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0].copy()
+        if self.num_virtual == 0:  # the particles' own volumes, in child order
+            held = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0].copy()
+        self.weight = np.where(self._fill_slot, volume, held)
         self.compiled = {name: forms.create(name, self.cells) for name in forms.compiled}
-        self.free, self.active = self._free_dofs(constrained_owned, filled)
+        self.free, self.active = self._free_dofs(constrained_owned)
         self.is_free = PETSc.IS().createGeneral(
             (imap.local_range[0] * 3 + self.free).astype(PETSc.IntType), comm=self.comm
         )
@@ -415,22 +427,18 @@ class StepSystem:
                 out[k][sel] = getattr(upd, k)
         return out
 
-    def _free_dofs(
-        self, constrained_owned: np.ndarray, filled: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _free_dofs(self, constrained_owned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Owned free DOFs and the mask of owned active DOFs.
 
-        Active: nodes of children holding particles (on any rank), or of every child of a
-        parent holding particles if ``filled``; free: active and unconstrained.
+        Active: nodes of children holding particles (on any rank) and of every child of a
+        filled parent; free: active and unconstrained.
         """
         p = self.particles
         imap = self.V.dofmap.index_map
         marker = dolfinx.la.vector(imap, 1, dtype=np.int32)
         marker.array[:] = 0
-        if filled:
-            nodes = self.V.dofmap.list[self.cells]
-        else:
-            nodes = self.V.dofmap.list[p.cell[:, None], CHILD_NODES[p.child]]  # (n, 4)
+        marker.array[self.V.dofmap.list[self.cells[self.filled]].ravel()] = 1
+        nodes = self.V.dofmap.list[p.cell[:, None], CHILD_NODES[p.child]]  # (n, 4)
         marker.array[nodes.ravel()] = 1
         marker.scatter_reverse(dolfinx.la.InsertMode.add)
         active = np.repeat(marker.array[: imap.size_local] > 0, 3)
@@ -450,28 +458,94 @@ class StepSystem:
         return vec.array.copy()
 
 
+FILL_FRACTION = 0.9
+"""Mixed integration: a parent counts as filled when its particles' current volumes add up
+to at least this fraction of its own (or when it is enclosed, see :func:`filled_parents`).
+A parent at a free surface is then integrated as filled only if at most a tenth of it may
+be void; one below the fraction keeps its particles' volumes."""
+
+
+def filled_parents(
+    integration: str,
+    V: dolfinx.fem.FunctionSpace,
+    cells: np.ndarray,
+    held: np.ndarray,
+    volume: np.ndarray,
+) -> np.ndarray:
+    """Which active parents are integrated over their whole volume.
+
+    ``"particles"``: none (standard MPM). ``"filled"``: all. ``"mixed"`` (after Beuth,
+    Więckowski & Vermeer 2011, who integrate the elements the material fills at Gauss
+    points and the others at the material points): a parent is filled when
+
+    * it is *enclosed*: every parent sharing a vertex with it holds particles (on any
+      rank; the mesh boundary counts as closed, as a container wall), so no void touches
+      it; or
+    * the particle volume it holds is at least :data:`FILL_FRACTION` of its own volume.
+
+    A parent at a free surface or an interface with void that the material fills only in
+    part therefore keeps its particles' volumes, while inside the body, where crossing
+    empties some children and doubles others, every parent is filled. The decision is
+    taken once per (sub)step from the start-of-step particles, so the weights and the
+    tangent stay consistent within it, and it is the same on every rank: the emptiness of
+    the parents around a node is summed over the ranks owning them.
+
+    Args:
+        integration: ``"particles"``, ``"filled"`` or ``"mixed"``.
+        V: The P1-iso-P2 space (its nodes carry the neighbourhood).
+        cells: Active (owned) parents, sorted, ``shape=(m,)``.
+        held: Particle volume each active parent holds at the start of the step,
+            ``shape=(m,)``.
+        volume: Volume of each active parent at the start of the step, ``shape=(m,)``.
+
+    Returns:
+        Mask of the filled active parents, ``shape=(m,)``.
+
+    Raises:
+        ValueError: For another ``integration``.
+    """
+    if integration == "particles":
+        return np.zeros(cells.size, dtype=bool)
+    if integration == "filled":
+        return np.ones(cells.size, dtype=bool)
+    if integration != "mixed":
+        raise ValueError(f"unknown integration {integration!r}")
+    # Mark the nodes of every owned parent without particles; summed over the ranks, a
+    # node with a zero mark has no empty parent around it anywhere.
+    num_owned = V.mesh.topology.index_map(3).size_local
+    empty = np.ones(num_owned, dtype=bool)
+    empty[cells] = False
+    marker = dolfinx.la.vector(V.dofmap.index_map, 1, dtype=np.int32)
+    marker.array[:] = 0
+    marker.array[V.dofmap.list[:num_owned][empty].ravel()] = 1
+    marker.scatter_reverse(dolfinx.la.InsertMode.add)
+    marker.scatter_forward()
+    enclosed = ~np.any(marker.array[V.dofmap.list[cells]] > 0, axis=1)
+    return enclosed | (held >= FILL_FRACTION * volume)
+
+
 def _integration_points(
-    p: ParticleSet, slot: np.ndarray, held: np.ndarray, volume: np.ndarray, filled: bool
+    p: ParticleSet, slot: np.ndarray, held: np.ndarray, volume: np.ndarray, fill: np.ndarray
 ) -> dict:
-    """The points the children are integrated at: the particles, and with ``filled`` more.
+    """The points the children are integrated at: the particles, and in filled parents more.
 
     Standard MPM integrates each child with the volumes of the particles it holds. Once
     particles stream through the mesh, a child holds more or less than its own volume
     (some are emptied, others doubled), so even a uniform stress is no longer a discrete
-    equilibrium: the cell-crossing error. Where the material fills the mesh, ``filled``
-    integrates every child of a parent holding particles over its whole volume: the
-    weights of a held child's particles are scaled so that they add up to the child, and
-    an emptied child gets one point at its centroid whose history (bᵉ, ε_p) is the
-    volume-weighted mean of its parent's particles (as Gauss points of filled elements
-    take their state from the material points). The scaling is fixed within the step, so
-    the tangent stays consistent.
+    equilibrium: the cell-crossing error. Where the material fills a parent, every child
+    of it is integrated over its whole volume: the weights of a held child's particles
+    are scaled so that they add up to the child, and an emptied child gets one point at
+    its centroid whose history (bᵉ, ε_p) is the volume-weighted mean of its parent's
+    particles (as Gauss points of filled elements take their state from the material
+    points). Children of the other parents keep their particles' volumes. The scaling is
+    fixed within the step, so the tangent stays consistent.
 
     Args:
         p: The particles at the start of the step.
         slot: Active child of each particle.
         held: Particle volume each active child holds, ``shape=(num_slots,)``.
         volume: Each active child's volume at the start of the step.
-        filled: Whether to fill the children.
+        fill: Whether each active child's parent is filled, ``shape=(num_slots,)``.
 
     Returns:
         ``slot``, ``be``, ``eps_p``, ``volume0`` and ``material`` of the points, the
@@ -484,12 +558,13 @@ def _integration_points(
         "volume0": p.volume0,
         "material": p.material,
     }
-    if not filled or len(p) == 0:
+    if len(p) == 0 or not np.any(fill):
         return points
     nparents = held.size // 8
-    scale = np.divide(volume, held, out=np.zeros_like(held), where=held > 0)
+    scale = np.divide(volume, held, out=np.ones_like(held), where=fill & (held > 0))
     parent = slot // 8
-    empty = np.flatnonzero((held == 0) & np.repeat(np.bincount(parent, minlength=nparents) > 0, 8))
+    # Every active parent holds particles, so an empty child of a filled one was emptied.
+    empty = np.flatnonzero((held == 0) & fill)
     of = empty // 8  # the parent of each emptied child
     v = np.bincount(parent, weights=p.volume, minlength=nparents)
     v0 = np.bincount(parent, weights=p.volume0, minlength=nparents)

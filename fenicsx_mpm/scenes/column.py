@@ -86,6 +86,7 @@ def run_column(
     g: float,
     *,
     particle_file: Path | None = None,
+    integration: str = "particles",
 ) -> tuple[dict, str | None]:
     """One analysis on a mesh of parents of edge h = l₀ / N along y.
 
@@ -99,6 +100,7 @@ def run_column(
         N: Parents along the height.
         g: The final gravity.
         particle_file: XDMF series of the particles per load step (``None``: none).
+        integration: How the children are integrated (``MPMProblem(integration=...)``).
 
     Returns:
         On rank 0 the record (``h``, ``error`` (relative particle L² norm of σ_yy against
@@ -120,7 +122,9 @@ def run_column(
     Y0, gid0 = p.x[:, 1].copy(), p.gid.copy()
     cell0 = msh.topology.original_cell_index[p.cell]  # a rank-independent cell id
     material = HenckyElastic(E=column.E, nu=0.0)
-    prob = MPMProblem(msh, p, material, formulation=formulation, mesh_motion="reset")
+    prob = MPMProblem(
+        msh, p, material, formulation=formulation, mesh_motion="reset", integration=integration
+    )
 
     def facets(where):
         return dolfinx.mesh.locate_entities_boundary(msh, msh.topology.dim - 1, where)
@@ -200,6 +204,7 @@ def refinement_study(
     *,
     particle_file: Callable[[str], Path] | None = None,
     log: Callable[[str], None] = print,
+    integration: str = "particles",
 ) -> tuple[dict, dict, list[str]]:
     """The column at one load on every mesh of ``refinements``, for each formulation.
 
@@ -212,6 +217,7 @@ def refinement_study(
         particle_file: The particle XDMF file of the finest mesh per formulation
             (``None``: none).
         log: Prints a line per run (on rank 0).
+        integration: How the children are integrated (``MPMProblem(integration=...)``).
 
     Returns:
         On rank 0 ``{formulation: {h, error, rate (least-squares slope of log e against
@@ -225,7 +231,9 @@ def refinement_study(
         runs = []
         for N in refinements:
             file = particle_file(form) if particle_file and N == max(refinements) else None
-            rec, failure = run_column(comm, column, form, N, g, particle_file=file)
+            rec, failure = run_column(
+                comm, column, form, N, g, particle_file=file, integration=integration
+            )
             runs.append(rec)
             failures += [failure] if failure else []
             if comm.rank == 0:
