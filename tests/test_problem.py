@@ -139,19 +139,22 @@ def test_taylor_tangent_distorted_partly_filled_plastic(formulation):
 
 
 # --------------------------------------------------------------------------- homogeneous stretch
-def _child_centroid_stretch(formulation, *, n=1, steps=6, du=0.4):
+def _child_centroid_stretch(formulation, *, n=1, steps=6, du=0.4, integration="particles"):
     msh = _box(n)
     p = create_particles(msh, "child-centroid")
     mat = HenckyVonMises(E=E, nu=NU, rho_y=RHO_Y)
-    prob = MPMProblem(msh, p, mat, formulation=formulation, mesh_motion="follow")
+    prob = MPMProblem(
+        msh, p, mat, formulation=formulation, mesh_motion="follow", integration=integration
+    )
     prob.set_bcs(_stretch_bcs(prob.V, msh, du))
     results = [prob.solve_step() for _ in range(steps)]
     return msh, prob, results
 
 
+@pytest.mark.parametrize("integration", ["particles", "mixed"])
 @pytest.mark.parametrize("formulation", ["F", "Fbar"])
-def test_homogeneous_stretch_matches_analytical(formulation):
-    _, prob, results = _child_centroid_stretch(formulation, n=1, steps=1)
+def test_homogeneous_stretch_matches_analytical(formulation, integration):
+    _, prob, results = _child_centroid_stretch(formulation, n=1, steps=1, integration=integration)
     for s in range(2, 7):  # elastic steps 1-3, plastic 4-6 (yield at u = 1.2643)
         results.append(prob.solve_step())
         lam = 1.0 + 0.4 * s / 2.0
@@ -177,7 +180,8 @@ def test_newton_converges_quadratically_on_plastic_step():
 
 
 # --------------------------------------------------------------------------- plain FE
-def test_small_strain_step_equals_dolfinx_fe():
+@pytest.mark.parametrize("integration", ["particles", "mixed"])
+def test_small_strain_step_equals_dolfinx_fe(integration):
     """Cantilever block under gravity and an end displacement: MPM one step == DOLFINx FE."""
     msh = dolfinx.mesh.create_box(
         MPI.COMM_WORLD, [[0, 0, 0], [4, 1, 1]], [6, 2, 2], dolfinx.mesh.CellType.tetrahedron
@@ -185,7 +189,9 @@ def test_small_strain_step_equals_dolfinx_fe():
     mat = LinearElastic(E=2.1e5, nu=0.3)
     rho, g = 2.0, np.array([0.0, -0.5, -1.0])
     p = create_particles(msh, "child-centroid", density=rho)
-    prob = MPMProblem(msh, p, mat, formulation="F", mesh_motion="reset", gravity=g)
+    prob = MPMProblem(
+        msh, p, mat, formulation="F", mesh_motion="reset", gravity=g, integration=integration
+    )
     V = prob.V
     left = _facets(msh, lambda x: np.isclose(x[0], 0.0))
     right = _facets(msh, lambda x: np.isclose(x[0], 4.0))
