@@ -10,7 +10,9 @@
 # that, then each `--growth` times the last, up to `--dtheta-max`. With standard
 # integration (`--integration particles`) emptied and doubled children break the
 # equilibrium of the band and the torque falls away; `--integration filled` (the default;
-# the soil fills the mesh) integrates every child over its own volume (`demos/VANE.md` §7).
+# the soil fills the mesh) integrates every child over its own volume (`demos/VANE.md` §7);
+# `--integration mixed` does so in the parents the soil fills and keeps the particles'
+# volumes where it does not (the same as `filled` here, where the soil fills the mesh).
 # Four particles per child (`children-degree-2`) leave few children empty as they stream.
 #
 # ```
