@@ -31,11 +31,18 @@
 # (N = 2, 4, 8, 16), under MPI with ``mpiexec -n 2``. Output in ``--out`` (default
 # ``out/column_self_weight``):
 #
-# * ``summary.json``: ``parameters``; per formulation (``F``, ``Fbar``) at ``--load``:
-#   ``h`` (list), ``error`` (list, the norm above), ``rate`` (least-squares slope of log e
-#   against log h), ``rates`` (between successive meshes), ``max_abs_error`` (largest
-#   |σ_p − σ(Y_p)| / ρ₀ g l₀ per mesh), ``crossed`` (fraction of particles not in their
-#   initial cell at the end), ``top_displacement`` (mean final u_y of the top layer of
+# **Integration.** ``--integration`` (``MPMProblem(integration=...)``): ``particles``
+# (standard MPM, the default), ``filled`` (every child of a parent holding particles over
+# its whole volume) or ``mixed`` (filled where the material fills the parent, the
+# particles' volumes at the free surface). With ``mixed`` the error at ``--load`` falls at
+# first order again (the measured numbers are in ``bench/README.md``).
+#
+# * ``summary.json``: ``parameters`` (the arguments, ``integration`` among them); per
+#   formulation (``F``, ``Fbar``) at ``--load``: ``h`` (list), ``error`` (list, the norm
+#   above), ``rate`` (least-squares slope of log e against log h), ``rates`` (between
+#   successive meshes), ``max_abs_error`` (largest |σ_p − σ(Y_p)| / ρ₀ g l₀ per mesh),
+#   ``crossed`` (fraction of particles not in their initial cell at the end),
+#   ``top_displacement`` (mean final u_y of the top layer of
 #   children; exact: ``top_displacement_exact``), ``newton_iterations`` (per mesh, per
 #   step), ``failed_at_step`` (per mesh, ``null`` if every step converged); ``g``;
 #   ``small_load_study`` (the same keys at ``--small-load``, ``null`` if 0); ``run_time_s``;
