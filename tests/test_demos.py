@@ -133,6 +133,19 @@ def test_column_self_weight_converges_without_cell_crossing(tmp_path):
         assert s[form]["crossed"][-1] > 0.5
 
 
+@pytest.mark.serial
+def test_column_self_weight_with_mixed_integration_converges_with_crossing(tmp_path):
+    """``--integration mixed`` is recorded, and the error at the large load falls under
+    refinement where standard integration's grows (σ_yy = −ρ₀ g (l₀ − Y) exactly)."""
+    args = ("--refinements", "2", "4", "--small-load", "0", "--formulation", "F")
+    s = _run("demo_column_self_weight.py", tmp_path, *args, "--integration", "mixed")
+    assert s["parameters"]["integration"] == "mixed" and s["error"] is None
+    r = s["F"]
+    assert r["crossed"][-1] > 0.5  # the premise: particles crossed cells
+    assert r["rate"] > 1.0, r["error"]
+    assert r["error"][-1] < 0.05, r["error"]
+
+
 # ---------------------------------------------------------------------------------------
 # Failures: exit status 1, one line on stderr naming the problem, summary.json recording it.
 
