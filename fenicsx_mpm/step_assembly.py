@@ -40,6 +40,12 @@ __all__ = ["FILL_FRACTION", "ChildSums", "StepFailure", "StepSystem", "filled_pa
 
 _ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
 
+FILL_FRACTION = 0.9
+"""Mixed integration: a parent counts as filled when its particles' current volumes add up
+to at least this fraction of its own (or when it is enclosed, see :func:`filled_parents`).
+A parent at a free surface is then integrated as filled only if at most a tenth of it may
+be void; one below the fraction keeps its particles' volumes."""
+
 
 class StepFailure(Exception):
     """An attempt at a (sub)step failed (inverted child, non-finite state, failed solve)."""
@@ -456,13 +462,6 @@ class StepSystem:
         vec.scatter_reverse(dolfinx.la.InsertMode.add)
         vec.scatter_forward()
         return vec.array.copy()
-
-
-FILL_FRACTION = 0.9
-"""Mixed integration: a parent counts as filled when its particles' current volumes add up
-to at least this fraction of its own (or when it is enclosed, see :func:`filled_parents`).
-A parent at a free surface is then integrated as filled only if at most a tenth of it may
-be void; one below the fraction keeps its particles' volumes."""
 
 
 def filled_parents(
