@@ -11,8 +11,9 @@ Known answers, each the smallest case that can fail:
   first order under refinement, where standard integration's grows;
 * a pre-stressed, yielded block with free faces translated rigidly through a reset grid
   by whole parents per step: the stress is unchanged (1e-8), F and F̄;
-* the homogeneous uniaxial stretch (paper test, grid following the body) and one
-  small-strain step against DOLFINx FE: the same answers as standard integration;
+* the column without crossing (load 0.01): standard integration's error to 1 %; the
+  homogeneous uniaxial stretch and one small-strain step against DOLFINx FE are
+  parametrised over the integration in ``test_problem.py``;
 * the tangent after crossing, with filled and unfilled parents side by side: a Taylor
   test (rate 2), F and F̄.
 """
@@ -112,6 +113,23 @@ def test_column_with_crossing_converges_with_mixed_integration(formulation):
     assert mixed["rate"] > 1.0 and min(mixed["rates"]) > 0.8, mixed
     assert mixed["error"][-1] < 0.025, mixed["error"]
     assert standard["error"][-1] > standard["error"][0], standard["error"]
+
+
+def test_column_without_crossing_is_unchanged_by_mixed_integration():
+    """Load 0.01 (no particle leaves its child): mixed gives standard MPM's first-order
+    error to within 1 % of itself (a filled parent takes the grid's volume where standard
+    MPM takes the particles', which differ by the elastic strain)."""
+    comm = MPI.COMM_WORLD
+    column = Column(1.0, 0.25, 1e3, 1.0, "child-centroid", 2)
+    errors = {}
+    for integration in ("particles", "mixed"):
+        res, _, failures = refinement_study(
+            comm, column, 0.01, ["F"], [2, 4], log=lambda s: None, integration=integration
+        )
+        assert failures == []
+        errors[integration] = np.array(comm.bcast(res.get("F", {}).get("error"), root=0))
+    np.testing.assert_allclose(errors["mixed"], errors["particles"], rtol=1e-2)
+    assert errors["mixed"][1] < 0.6 * errors["mixed"][0]  # first order
 
 
 # --------------------------------------------------------------------------- translation
