@@ -137,9 +137,12 @@ def stream(formulation: str, integration: str, steps: int = STEPS):
     return rows, n, prob
 
 
+@pytest.mark.parametrize("integration", ["filled", "mixed"])  # the body fills the mesh
 @pytest.mark.parametrize("formulation", ["F", "Fbar"])
-def test_filled_integration_keeps_the_stress_of_streaming_particles_objective(formulation):
-    rows, n, _ = stream(formulation, "filled")
+def test_filled_integration_keeps_the_stress_of_streaming_particles_objective(
+    formulation, integration
+):
+    rows, n, _ = stream(formulation, integration)
     for row in rows:
         assert row["particles"] == n  # none lost
         assert row["tau"] <= 1e-8
