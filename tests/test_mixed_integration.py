@@ -148,9 +148,7 @@ def _translated_block(formulation, integration, steps=3):
     changes. The moves are whole parents because only then do the particles fill the
     children of the parents at the free faces again: in between, those parents keep
     their particles' volumes (they are partly void) and carry standard MPM's crossing
-    error, so no exact answer holds there. With ν = 0.3 the particles' volumes differ
-    from the children's by the elastic dilatation, so the filled parents inside and the
-    ones at the faces must agree on the weights for the uniform stress to balance.
+    error, so no exact answer holds there.
     """
     comm = MPI.COMM_WORLD
     msh = _box((8, 3, 3), (8 * H, 3 * H, 3 * H))
