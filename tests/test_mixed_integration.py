@@ -146,9 +146,10 @@ def _translated_block(formulation, integration, steps=3):
     its free faces move through the mesh, a void opens behind it and every particle
     crosses a cell at every step. The exact answer is ΔF = I: nothing but the positions
     changes. The moves are whole parents because only then do the particles fill the
-    children of the parents at the free faces again: in between, those parents keep
-    their particles' volumes (they are partly void) and carry standard MPM's crossing
-    error, so no exact answer holds there.
+    children of the parents at the free faces again: in between, those parents are partly
+    void, keep their particles' volumes and carry standard MPM's crossing error (moved by
+    half a parent, 84 % of τ in the second step, as with standard integration; filled
+    integration stays exact there, the void half carrying the block's traction-free state).
     """
     comm = MPI.COMM_WORLD
     msh = _box((8, 3, 3), (8 * H, 3 * H, 3 * H))
