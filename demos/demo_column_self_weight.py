@@ -31,11 +31,18 @@
 # (N = 2, 4, 8, 16), under MPI with ``mpiexec -n 2``. Output in ``--out`` (default
 # ``out/column_self_weight``):
 #
-# * ``summary.json``: ``parameters``; per formulation (``F``, ``Fbar``) at ``--load``:
-#   ``h`` (list), ``error`` (list, the norm above), ``rate`` (least-squares slope of log e
-#   against log h), ``rates`` (between successive meshes), ``max_abs_error`` (largest
-#   |σ_p − σ(Y_p)| / ρ₀ g l₀ per mesh), ``crossed`` (fraction of particles not in their
-#   initial cell at the end), ``top_displacement`` (mean final u_y of the top layer of
+# **Integration.** ``--integration`` (``MPMProblem(integration=...)``): ``particles``
+# (standard MPM, the default), ``filled`` (every child of a parent holding particles over
+# its whole volume) or ``mixed`` (filled where the material fills the parent, the
+# particles' volumes at the free surface). With ``mixed`` the error at ``--load`` falls at
+# first order again (the measured numbers are in ``bench/README.md``).
+#
+# * ``summary.json``: ``parameters`` (the arguments, ``integration`` among them); per
+#   formulation (``F``, ``Fbar``) at ``--load``: ``h`` (list), ``error`` (list, the norm
+#   above), ``rate`` (least-squares slope of log e against log h), ``rates`` (between
+#   successive meshes), ``max_abs_error`` (largest |σ_p − σ(Y_p)| / ρ₀ g l₀ per mesh),
+#   ``crossed`` (fraction of particles not in their initial cell at the end),
+#   ``top_displacement`` (mean final u_y of the top layer of
 #   children; exact: ``top_displacement_exact``), ``newton_iterations`` (per mesh, per
 #   step), ``failed_at_step`` (per mesh, ``null`` if every step converged); ``g``;
 #   ``small_load_study`` (the same keys at ``--small-load``, ``null`` if 0); ``run_time_s``;
@@ -56,6 +63,7 @@ import numpy as np
 
 from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun
 from fenicsx_mpm.io import write_json
+from fenicsx_mpm.problem import INTEGRATIONS
 from fenicsx_mpm.scenes.column import Column, refinement_study
 
 # %%
@@ -79,6 +87,12 @@ add("--steps", type=int, default=4, help="load steps (gravity ramped)")
 add("--refinements", type=int, nargs="+", default=[2, 4, 8], help="N = l₀ / h")
 add("--rule", default="child-centroid", help="particle rule")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
+add(
+    "--integration",
+    choices=INTEGRATIONS,
+    default="particles",
+    help="how the children are integrated (MPMProblem(integration=...))",
+)
 add("--paper", action="store_true", help="N = 2, 4, 8, 16")
 add("--no-progress", action="store_true", help="no progress bar")
 add("--out", type=Path, default=Path("out/column_self_weight"))
@@ -95,6 +109,7 @@ run = DemoRun(comm, args.out, indent=2)
 
 # %%
 keys = ("height", "width", "E", "rho", "load", "small_load", "steps", "refinements", "rule")
+keys += ("integration",)
 parameters = {**{k: getattr(args, k) for k in keys}, "ranks": comm.size}
 errors = ArgumentErrors()
 for flag in ("--height", "--width", "--E", "--rho"):
@@ -131,10 +146,18 @@ results, finest, failures = refinement_study(
     formulations,
     args.refinements,
     particle_file=lambda form: args.out / f"column_{form}_particles.xdmf",
+    integration=args.integration,
 )
 small = None
 if args.small_load > 0:
-    small, _, more = refinement_study(comm, column, args.small_load, formulations, args.refinements)
+    small, _, more = refinement_study(
+        comm,
+        column,
+        args.small_load,
+        formulations,
+        args.refinements,
+        integration=args.integration,
+    )
     failures += more
 elapsed = time.perf_counter() - t0
 
