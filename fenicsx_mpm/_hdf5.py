@@ -1,14 +1,19 @@
 """The HDF5 library DOLFINx already loaded, called through ctypes (for the VTKHDF writers).
 
-An h5py wheel would bring a second HDF5 library into the process beside the DOLFINx
-wheel's, and two HDF5 libraries in one process have crashed; so the writers call the
-parallel HDF5 that DOLFINx loaded (found among the process's loaded libraries), with
-collective MPI-IO. Only what the VTKHDF writers need is wrapped: files, groups,
-attributes, and one-dimensional or row-appendable datasets.
+VTKHDF files hold each step's rows of all ranks appended to one dataset, so every rank
+must write its rows in parallel (collective MPI-IO) to keep the output from being gathered
+on one rank. The parallel HDF5 inside the DOLFINx stack is the one library in the process
+that can do it: the h5py wheel is built without MPI-IO, and PETSc's HDF5 viewer writes
+whole vectors, not appendable datasets (docs/design.md, "File formats and their back
+ends"). Only what the VTKHDF writers need is wrapped: files, groups, attributes, and
+one-dimensional or row-appendable datasets.
+
+The library is found among the libraries mapped into the process (``/proc/self/maps``),
+which exists on Linux only; elsewhere the VTKHDF writers raise a ``RuntimeError`` saying
+so, and the XDMF writers of :mod:`fenicsx_mpm.io` (PETSc's HDF5 viewer) remain.
 """
 
 import ctypes
-import ctypes.util
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -37,20 +42,34 @@ _NATIVE = {
 }
 
 
-def _loaded_hdf5_path() -> str | None:
-    """The HDF5 library mapped into this process, preferring the one beside libdolfinx."""
+MAPS = Path("/proc/self/maps")
+"""Where the libraries mapped into the process are listed (Linux)."""
+
+
+def _loaded_hdf5_path(maps_file: Path = MAPS) -> str:
+    """The HDF5 library mapped into this process, preferring the one beside libdolfinx.
+
+    Raises:
+        RuntimeError: Without ``/proc/self/maps`` (not Linux), or if no HDF5 is mapped.
+    """
     try:
-        with open("/proc/self/maps") as maps:
+        with open(maps_file) as maps:
             paths = {line.rsplit(maxsplit=1)[-1] for line in maps if "/" in line}
-    except OSError:
-        return None
+    except OSError as err:
+        raise RuntimeError(
+            f"VTKHDF output finds the HDF5 library DOLFINx loaded through {maps_file}, which "
+            f"this system does not have ({err.strerror}): it works on Linux only; write XDMF "
+            "(fenicsx_mpm.MeshWriter, ParticleWriter) instead"
+        ) from None
     names = {Path(p).name: Path(p) for p in paths}
     found = sorted(p for n, p in names.items() if n.startswith(("libhdf5.so", "libhdf5-")))
     dolfinx_dirs = {p.parent for n, p in names.items() if n.startswith("libdolfinx")}
     for path in found:
         if path.parent in dolfinx_dirs:
             return str(path)
-    return str(found[0]) if found else None
+    if not found:
+        raise RuntimeError("VTKHDF output: no HDF5 library is loaded (DOLFINx links one)")
+    return str(found[0])
 
 
 class _HDF5:
@@ -67,9 +86,7 @@ class _HDF5:
     def __init__(self):
         import dolfinx.cpp  # noqa: F401  (maps DOLFINx's HDF5 into the process first)
 
-        path = _loaded_hdf5_path() or ctypes.util.find_library("hdf5")
-        if path is None:
-            raise RuntimeError("VTKHDF output: no HDF5 library found (DOLFINx links one)")
+        path = _loaded_hdf5_path()
         lib = ctypes.CDLL(path)
         self.lib = lib
         self.path = path
@@ -127,7 +144,8 @@ class _HDF5:
         except AttributeError:
             mpio = None
         if mpio is not None:
-            # MPI_Comm / MPI_Info are ints in MPICH and pointers in Open MPI.
+            # MPI_Comm / MPI_Info are ints in MPICH and pointers in Open MPI: the C type of
+            # the handles mpi4py gives (Comm.handle) has the size of an MPI_Comm.
             handle = ctypes.c_int if MPI._sizeof(MPI.Comm) == 4 else ctypes.c_void_p
             mpio[0].argtypes = [_hid, handle, handle]
             mpio[0].restype = ctypes.c_int
@@ -166,7 +184,7 @@ class H5File:
                         f"VTKHDF output: the HDF5 library {h5.path} is serial; "
                         "writing on several ranks needs parallel HDF5"
                     )
-                comm_h, info_h = MPI._handleof(comm), MPI._handleof(MPI.INFO_NULL)
+                comm_h, info_h = comm.handle, MPI.INFO_NULL.handle
                 if (
                     h5.mpio[0](fapl, comm_h, info_h) < 0
                     or h5.mpio[1](self.dxpl, _H5FD_MPIO_COLLECTIVE) < 0

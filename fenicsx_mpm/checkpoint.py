@@ -22,12 +22,12 @@ names only files that were complete before it was written.
 
 **Format: NumPy .npz per rank and a JSON manifest.** ``.npz`` is NumPy's documented,
 stable format (a zip of ``.npy`` arrays, NEP 1), readable by any NumPy without this
-package, and it keeps every array bit for bit, which an exact restart needs. HDF5 through
-h5py is avoided on purpose: a second HDF5 library beside the one inside the DOLFINx/PETSc
-wheel is a known source of crashes. adios4dolfinx (ADIOS2) stores mesh functions, not the
-per-particle arrays and small scalars that make up most of this state, and it is not a
-dependency. The SHA-256 digests in the manifest turn a truncated or altered data file into
-a clear error instead of a silently wrong restart.
+package, and it keeps every array bit for bit, which an exact restart needs. HDF5 is not
+needed for it: the files are per rank (nothing is written collectively), and h5py would be
+one more dependency (docs/design.md, "File formats and their back ends"). adios4dolfinx
+(ADIOS2) stores mesh functions, not the per-particle arrays and small scalars that make up
+most of this state, and it is not a dependency. The SHA-256 digests in the manifest turn a
+truncated or altered data file into a clear error instead of a silently wrong restart.
 
 **Restart.** :func:`restore_checkpoint` fills a freshly built problem, set up as when the
 checkpoint was written (same mesh, materials, settings, boundary conditions for the next

@@ -3,8 +3,8 @@
 Both writers keep the light data (XML) and the heavy data (HDF5) apart:
 
 * the HDF5 file is written with PETSc's HDF5 viewer, in parallel (each rank contributes
-  its rows, in rank order), and closed after every step, so the HDF5 library of the
-  DOLFINx/PETSc stack is the only one in the process (no h5py);
+  its rows, in rank order, through the parallel HDF5 of the DOLFINx/PETSc stack), and
+  closed after every step;
 * the XDMF file (a Temporal collection of Uniform grids, one per step) is rewritten by
   rank 0 after every step, so a run that stops keeps every step already written.
 

@@ -14,11 +14,12 @@ fields on the mesh of the 8 linear children of every parent, like the XDMF
 as cell data), as an *UnstructuredGrid* whose topology is written once and whose nodes
 may move.
 
-Which HDF5: the files are written with the HDF5 library that DOLFINx already loaded (its
-parallel build, through :mod:`ctypes`), so no second HDF5 enters the process (an h5py
-wheel brings its own, and two HDF5 libraries in one process can crash); every rank
-writes its own rows with collective MPI-IO, nothing is gathered. VTK's reader uses VTK's
-own HDF5, whose symbols are renamed (``vtkhdf5_H5...``) and so coexist with it.
+Which HDF5: the files are written with the parallel HDF5 library that DOLFINx already
+loaded (through :mod:`ctypes`, :mod:`fenicsx_mpm._hdf5`; Linux only); every rank writes its
+own rows with collective MPI-IO, nothing is gathered. The h5py wheel, which coexists with
+it in one process, has no MPI-IO (``scripts/two_hdf5.py``; docs/design.md, "File formats
+and their back ends"). VTK's reader uses VTK's own HDF5, whose symbols are renamed
+(``vtkhdf5_H5...``).
 ``dolfinx.io.vtkhdf`` does not serve here: it writes one scalar point field named ``u`` at
 the geometry nodes of a fixed mesh.
 

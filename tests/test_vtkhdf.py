@@ -349,3 +349,15 @@ def test_one_hdf5_library(all_particles, mpi_tmp_path):
     }
     hdf5 = sorted(n for n in libraries if n.startswith(("libhdf5.so", "libhdf5-")))
     assert len(hdf5) == 1, hdf5
+
+
+def test_hdf5_lookup_fails_clearly_without_proc_maps(tmp_path):
+    """Off Linux there is no /proc/self/maps: the writers say so instead of guessing a library."""
+    from fenicsx_mpm._hdf5 import _loaded_hdf5_path
+
+    with pytest.raises(RuntimeError, match="works on Linux only; write XDMF"):
+        _loaded_hdf5_path(tmp_path / "no-maps")
+    empty = tmp_path / "maps"
+    empty.write_text("00400000-00452000 r-xp 00000000 08:02 173521 /usr/bin/python3\n")
+    with pytest.raises(RuntimeError, match="no HDF5 library is loaded"):
+        _loaded_hdf5_path(empty)
