@@ -1,7 +1,8 @@
 """Sphinx extension: the demo gallery, built from the jupytext percent scripts in ``demos/``.
 
-At ``builder-inited`` every ``demos/demo_*.py`` is read with jupytext and written as a
-notebook without outputs to ``docs/demos/generated/``; myst-nb renders it with execution
+At ``builder-inited`` every ``demos/demo_*.py`` and the tutorial (``demos/tutorial_*.py``,
+listed in the index's toctree) is read with jupytext and written as a notebook without
+outputs to ``docs/demos/generated/``; myst-nb renders it with execution
 off, so the docs never run a demo. A last cell shows the demo's committed figures
 (``demos/*.png``, copied beside the notebook) with how and when they were made: the
 command is in :data:`FIGURES`, the date is the figure's last commit. ``demos/README.md``
@@ -23,6 +24,14 @@ DEMOS = ROOT / "demos"
 OUT = ROOT / "docs" / "demos" / "generated"
 
 FIGURES: dict[str, list[tuple[str, str, str]]] = {
+    "tutorial_footing": [
+        (
+            "tutorial_footing.png",
+            "Bearing pressure against settlement, h = 0.1 b (1 122 parents), with Prandtl's "
+            "(2 + π) c_u",
+            "`python demos/tutorial_footing.py` (its defaults), one process",
+        ),
+    ],
     "demo_uniaxial_stretch": [
         (
             "stretch_tau22.png",
@@ -138,7 +147,7 @@ def write_demo_pages() -> list[Path]:
     """Write a notebook for every demo and copy the demos' result pages; return the notebooks."""
     OUT.mkdir(parents=True, exist_ok=True)
     written = []
-    for script in sorted(DEMOS.glob("demo_*.py")):
+    for script in sorted([*DEMOS.glob("demo_*.py"), *DEMOS.glob("tutorial_*.py")]):
         nb = jupytext.read(script, fmt="py:percent")
         command = f"python demos/{script.name}"
         nb.cells.insert(
