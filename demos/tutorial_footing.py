@@ -31,6 +31,7 @@ import fenicsx_mpm as mpm
 
 parser = argparse.ArgumentParser(description="Strip footing on undrained clay (Prandtl)")
 parser.add_argument("--h", type=float, default=0.1, help="cell size at the footing's edge / b")
+parser.add_argument("--growth", type=float, default=1.25, help="ratio of neighbouring cells")
 parser.add_argument("--steps", type=int, default=10, help="load steps")
 parser.add_argument("--settlement", type=float, default=0.02, help="final settlement / b")
 parser.add_argument("--stiffness", type=float, default=5000.0, help="E / c_u")
@@ -57,8 +58,9 @@ def graded(length: float, h: float, ratio: float = 1.25) -> np.ndarray:
 
 
 h = args.h * b
-xs = np.concatenate([b - graded(b, h)[::-1], b + graded(W - b, h)[1:]])
-ys = -graded(D, h)[::-1]
+r = args.growth
+xs = np.concatenate([b - graded(b, h, r)[::-1], b + graded(W - b, h, r)[1:]])
+ys = -graded(D, h, r)[::-1]
 t = h  # the slab's thickness
 msh = dolfinx.mesh.create_box(
     comm, [[0, 0, 0], [1, 1, 1]], [len(xs) - 1, len(ys) - 1, 1], dolfinx.mesh.CellType.tetrahedron
@@ -123,6 +125,7 @@ if comm.rank == 0:
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {
         "h": args.h,
+        "growth": args.growth,
         "parents": msh.topology.index_map(3).size_global,
         "settlement_over_b": settlement,
         "q_over_cu": q,
@@ -149,17 +152,27 @@ if comm.rank == 0:
 #
 # The bearing factor at a settlement of 0.02 b (E = 5000 c_u: the limit is reached at a
 # settlement of a few thousandths of b, so the grid that follows the body barely moves),
-# on one process of the shared 2-core machine, which other runs were loading:
+# each run on one process of the shared 2-core machine while other runs loaded it (the
+# times are wall times under that load):
 #
-# | h / b at the edge | parents | q / c_u | against 5.14 | run time | command |
-# | --- | --- | --- | --- | --- | --- |
-# | 0.2 | 702 | 5.496 | +6.9 % | 71 s | `python demos/tutorial_footing.py --h 0.2` |
-# | 0.1 | 1 122 | 5.454 | +6.1 % | 117 s | `python demos/tutorial_footing.py` |
+# | h / b at the edge | growth | parents | q / c_u | against 5.14 | time | command |
+# | --- | --- | --- | --- | --- | --- | --- |
+# | 0.2 | 1.25 | 702 | 5.496 | +6.9 % | 71 s | `python demos/tutorial_footing.py --h 0.2` |
+# | 0.1 | 1.25 | 1 122 | 5.454 | +6.1 % | 117 s | `python demos/tutorial_footing.py` |
+# | 0.05 | 1.25 | 1 932 | 5.436 | +5.7 % | 411 s | `python demos/tutorial_footing.py --h 0.05` |
+# | 0.2 | 1.1 | 1 224 | 5.492 | +6.8 % | 76 s | `python demos/tutorial_footing.py --h 0.2 --growth 1.1` |
 #
 # A displacement-based solution on coarse tetrahedra is too stiff, so q lies above
-# Prandtl's value and falls towards it as the mesh is refined; here slowly, because the
-# cells grow by 25 % away from the edge and the fan and the passive wedge of Prandtl's
-# mechanism (reaching 3 b from the centre and 1.4 b deep) lie on cells of 0.3–0.6 b. The
-# curve keeps a slight rise at the end (0.3 % over the last step) for the same reason.
+# Prandtl's value and falls as the cells at the footing's edge shrink: by 0.042 from
+# h = 0.2 b to 0.1 b, by 0.018 from 0.1 b to 0.05 b. Those differences shrink by a
+# factor 0.43 per halving, which extrapolates to about 5.42 for ever finer edge cells:
+# the edge is not where the remaining 5 % comes from. Nor are the cells away from it:
+# growing them by 10 % instead of 25 % (1 224 parents instead of 702) changes q by 0.1 %.
+# What holds it above Prandtl's value is not established here; the one diagonal pattern
+# of `create_box`'s tetrahedra, which meets the slip lines of Prandtl's mechanism at
+# different angles on the two sides of the fan, is a candidate (an unstructured gmsh mesh
+# of the same sizes would tell). The curve also keeps a slight rise at the end, 0.3 % over
+# the last step.
+#
 # `tests/test_tutorial.py` runs the h = 0.2 b mesh and accepts 5.14 < q/c_u < 1.10 × 5.14:
 # above Prandtl, and within the measured 6.9 % plus a margin.
