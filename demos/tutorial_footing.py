@@ -155,12 +155,14 @@ if comm.rank == 0:
 # each run on one process of the shared 2-core machine while other runs loaded it (the
 # times are wall times under that load):
 #
-# | h / b at the edge | growth | parents | q / c_u | against 5.14 | time | command |
+# | h / b at the edge | growth | parents | q / c_u | against 5.14 | time | arguments |
 # | --- | --- | --- | --- | --- | --- | --- |
-# | 0.2 | 1.25 | 702 | 5.496 | +6.9 % | 71 s | `python demos/tutorial_footing.py --h 0.2` |
-# | 0.1 | 1.25 | 1 122 | 5.454 | +6.1 % | 117 s | `python demos/tutorial_footing.py` |
-# | 0.05 | 1.25 | 1 932 | 5.436 | +5.7 % | 411 s | `python demos/tutorial_footing.py --h 0.05` |
-# | 0.2 | 1.1 | 1 224 | 5.492 | +6.8 % | 76 s | `python demos/tutorial_footing.py --h 0.2 --growth 1.1` |
+# | 0.2 | 1.25 | 702 | 5.496 | +6.9 % | 71 s | `--h 0.2` |
+# | 0.1 | 1.25 | 1 122 | 5.454 | +6.1 % | 117 s | (the defaults) |
+# | 0.05 | 1.25 | 1 932 | 5.436 | +5.7 % | 411 s | `--h 0.05` |
+# | 0.2 | 1.1 | 1 224 | 5.492 | +6.8 % | 76 s | `--h 0.2 --growth 1.1` |
+#
+# (`python demos/tutorial_footing.py` with the arguments given.)
 #
 # A displacement-based solution on coarse tetrahedra is too stiff, so q lies above
 # Prandtl's value and falls as the cells at the footing's edge shrink: by 0.042 from

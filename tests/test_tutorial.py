@@ -3,7 +3,7 @@
 Reference: a rigid strip footing on weightless Tresca clay (von Mises with c_u = ρ_y/√2 in
 plane strain) bears q_u = (2 + π) c_u, smooth or rough. A displacement-based solution on a
 coarse mesh is too stiff and lies above it: the refinement study on the tutorial's page
-measured q/c_u = 5.496 at h = 0.2 b (the size run here), falling towards 5.14 as h halves.
+measured q/c_u = 5.496 at h = 0.2 b (the size run here), 5.454 at 0.1 b and 5.436 at 0.05 b.
 The test accepts 5.14 to 5.14 × 1.10: above Prandtl, and within the coarse mesh's 6.9 %
 plus a margin for round-off of a different machine or rank count.
 """
