@@ -60,7 +60,7 @@ def check_particles(s: dict, checkpoint) -> None:
     assert np.sum(p["volume"]) == pytest.approx(volumes[soil].sum(), rel=1e-6)
 
     # The mesh has turned with the blade about z: locate the particles in its own frame.
-    c, sn = np.cos(s["rotation"][-1]), np.sin(s["rotation"][-1])
+    c, sn = np.cos(-s["rotation"][-1]), np.sin(-s["rotation"][-1])  # turned back
     back = p["x"] @ np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]).T
     original = msh.topology.original_cell_index
 
