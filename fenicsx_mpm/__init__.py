@@ -31,12 +31,14 @@ from fenicsx_mpm.checkpoint import CheckpointError
 from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.generation import create_particles, particle_rule
 from fenicsx_mpm.io import MeshWriter, ParticleWriter
+from fenicsx_mpm.loads import pressure, traction
 from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic, Material
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import GridMotion, RigidBodyMotion, RigidGrid, RigidRotation, ZonedGrid
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem, NewtonHistory, StepResult
 from fenicsx_mpm.projection import project_dg0, project_p1
+from fenicsx_mpm.step_control import AdaptiveSteps, FixedSteps, solve_to
 
 try:
     __version__ = version("fenicsx_mpm")
@@ -44,9 +46,11 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0"
 
 __all__ = [
+    "AdaptiveSteps",
     "CheckpointError",
     "ConvergenceError",
     "DisplacementBC",
+    "FixedSteps",
     "GridMotion",
     "HenckyElastic",
     "HenckyVonMises",
@@ -75,8 +79,11 @@ __all__ = [
     "prescribed_displacement",
     "prescribed_motion",
     "prescribed_rotation",
+    "pressure",
     "project_dg0",
     "project_p1",
+    "solve_to",
+    "traction",
 ]
 
 # Internals that were once exported here: still importable, from their modules preferably.
