@@ -92,9 +92,7 @@ def _build_tbar_model(gmsh, D: float, layout: dict[str, float]) -> None:
     rectangle = occ.addRectangle(x_min, -H, 0.0, x_max - x_min, 2 * H)
     disc = occ.addDisk(0.0, 0.0, 0.0, D / 2, D / 2)
     section, _ = occ.cut([(2, rectangle)], [(2, disc)])
-    cuts = [
-        occ.addLine(occ.addPoint(x, -H - D, 0.0), occ.addPoint(x, H + D, 0.0)) for x in (-w, w)
-    ]
+    cuts = [occ.addLine(occ.addPoint(x, -H - D, 0.0), occ.addPoint(x, H + D, 0.0)) for x in (-w, w)]
     pieces, _ = occ.fragment(section, [(1, c) for c in cuts])
     occ.synchronize()
     surfaces = [tag for dim, tag in pieces if dim == 2]

@@ -1,0 +1,99 @@
+"""The T-bar known answer: the mesh, and the demo's resistance factor against 11.94.
+
+A rough cylinder dragged through von Mises clay in plane strain carries ``N = 2π + 4√2``
+(Randolph & Houlsby 1984; exact for Tresca, which plane-strain von Mises with
+``c_u = ρ_y / √2`` is). The demo runs in a subprocess, so that test runs only when pytest
+itself runs on one rank; it starts its own two-rank run.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from demo_runs import run_demo
+
+import dolfinx.mesh
+
+from fenicsx_mpm.scenes import tbar
+from fenicsx_mpm.tbar_mesh import TBAR_TAGS, create_tbar_mesh
+
+# The small mesh (h = 0.14 D on the cylinder) overestimates the limit force: refinement
+# at the cylinder brings N down towards 11.94 roughly in proportion to the element size
+# there (demos/README.md, T-bar); at h = 0.14 D it is 6-8 % above. The band allows that
+# discretisation error and nothing more: a smooth cylinder (9.14), a lost layer of the
+# rough condition or a locking formulation would all fall outside it.
+SMALL_MESH_BAND = (1.0, 1.10)
+
+
+def test_tbar_mesh_tags_and_zone_planes():
+    comm = MPI.COMM_WORLD
+    msh, cell_tags, facet_tags = create_tbar_mesh(
+        comm, diameter=2.0, h_cylinder=0.25, h_near=0.5, h_far=1.5
+    )
+    x = msh.geometry.x
+    lo = comm.allreduce(x.min(axis=0), op=MPI.MIN)
+    hi = comm.allreduce(x.max(axis=0), op=MPI.MAX)
+    assert np.allclose(lo, [-2.0 * 4.75, -6.0, 0.0]) and np.allclose(hi, [2.0 * 6.75, 6.0, 0.2])
+    # Every cell is tagged soil; no cell straddles the zone planes x = ±w = ±3.5.
+    num = msh.topology.index_map(3).size_local
+    assert comm.allreduce(len(cell_tags.find(TBAR_TAGS["soil"])), op=MPI.SUM) == (
+        msh.topology.index_map(3).size_global
+    )
+    cx = x[msh.geometry.dofmaps[0][:num], 0]
+    for plane in (-3.5, 3.5):
+        assert not np.any((cx.min(axis=1) < plane - 1e-9) & (cx.max(axis=1) > plane + 1e-9))
+    # The facets of each tag lie where they should: the cylinder on r = D/2.
+    fdim = msh.topology.dim - 1
+
+    def midpoints(tag):
+        facets = facet_tags.find(TBAR_TAGS[tag])
+        nodes = dolfinx.mesh.entities_to_geometry(msh, fdim, facets)
+        return x[nodes].mean(axis=1) if len(facets) else np.zeros((0, 3))
+
+    r = np.hypot(*midpoints("cylinder")[:, :2].T)
+    assert np.all((r > 0.9) & (r <= 1.0 + 1e-9))
+    assert np.allclose(midpoints("front")[:, 2], 0.2) and np.allclose(midpoints("back")[:, 2], 0)
+    out = midpoints("outer")
+    on_side = np.isclose(np.abs(out[:, 1]), 6.0) | np.isclose(out[:, 0], -9.5)
+    assert np.all(on_side | np.isclose(out[:, 0], 13.5))
+    # The whole area: the rectangle minus the polygon inscribed in the circle.
+    vol = (
+        comm.allreduce(
+            float(np.sum(np.abs(np.linalg.det(np.diff(x[msh.geometry.dofmaps[0][:num]], axis=1))))),
+            op=MPI.SUM,
+        )
+        / 6.0
+    )
+    assert vol == pytest.approx((23.0 * 12.0 - np.pi) * 0.2, rel=2e-3)
+
+
+def test_increments_add_up_to_the_travel():
+    d = tbar.increments(2.0, 0.1, 0.02, 0.1)
+    assert d.sum() == pytest.approx(2.0, rel=1e-14)
+    assert np.allclose(d[:5], 0.02) and np.allclose(d[5:], 0.1) and len(d) == 24
+    assert tbar.increments(0.25, 0.1, 0.1, 0.0)[-1] == pytest.approx(0.05)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_tbar_levels_off_near_the_exact_factor(tmp_path, ranks):
+    args = ["--mesh", "small", "--travel", "0.6", "--step", "0.1", "--early-step", "0.02"]
+    args += ["--early-travel", "0.1"]
+    if ranks == 2:
+        args += ["--no-xdmf"]
+    s = run_demo("demo_tbar.py", tmp_path, *args, ranks=ranks, timeout=400)[1]
+    assert s["failed"] is None and s["ranks"] == ranks
+    assert s["N_exact"] == pytest.approx(2 * np.pi + 4 * np.sqrt(2), rel=1e-12)
+    assert s["displacement"][-1] == pytest.approx(0.6, rel=1e-12)
+    assert s["lost_particles"] == 0
+    # Filled integration, ν = 0.49: the particle volume changes only elastically.
+    assert max(abs(v) for v in s["volume_change"]) < 5e-3
+    lo, hi = SMALL_MESH_BAND
+    late = [n for n, d in zip(s["N"], s["displacement"], strict=True) if d >= 0.5 - 1e-12]
+    assert late and all(lo * s["N_exact"] <= n <= hi * s["N_exact"] for n in late), late
+    assert s["plateau_min"] == pytest.approx(min(late)) and s["plateau_max"] == max(late)
+    # The drag force is N c_u D L.
+    assert s["force"][-1] == pytest.approx(s["N"][-1] * s["c_u"] * s["diameter"] * s["thickness"])
+    assert (tmp_path / "tbar_N.png").stat().st_size > 0
+    if ranks == 1:
+        assert (tmp_path / "mesh.xdmf").exists() and (tmp_path / "particles.xdmf").exists()
