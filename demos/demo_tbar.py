@@ -70,7 +70,7 @@ add("--c-u", type=float, default=1.0, help="undrained shear strength c_u = ρ_y 
 add("--E", type=float, default=500.0, help="Young's modulus as a multiple of c_u")
 add("--nu", type=float, default=0.49, help="Poisson's ratio")
 add("--travel", type=float, default=2.0, help="distance dragged, in D")
-add("--step", type=float, default=0.1, help="advance per load step, in D")
+add("--step", type=float, default=0.02, help="advance per load step, in D")
 add("--early-step", type=float, default=0.02, help="advance per step up to --early-travel")
 add("--early-travel", type=float, default=0.1, help="travel taken in early steps, in D")
 add("--slab", type=float, default=TBAR_DEFAULTS["half_width"], help="w: |x - x_c| ≤ w moves")
@@ -195,9 +195,11 @@ if not args.no_xdmf:
 # %% [markdown]
 # ## Dragging the cylinder
 #
-# Early steps are small (the soil reaches its limit within a small fraction of $D$); then
-# the cylinder advances by `--step` per load step. After each step the resistance factor
-# is $N = F / (c_u D L)$.
+# The cylinder advances by `--early-step` up to `--early-travel`, then by `--step` per load
+# step (both 0.02 D by default: the soil reaches its limit within 0.02–0.04 D, and with
+# steps of 0.05 D Newton stalls: the first layer of children at the cylinder, 0.025–0.07 D
+# thick, would be sheared by more than its own thickness in one step). After each step the
+# resistance factor is $N = F / (c_u D L)$.
 
 # %%
 for k in range(first, steps + 1):

@@ -59,7 +59,7 @@ TBAR_DEFAULTS: dict[str, float] = {
 TBAR_MESHES: dict[str, dict[str, float]] = {
     "small": {"h_cylinder": 0.14, "h_near": 0.3},
     "default": {},
-    "paper": {"h_cylinder": 0.04, "h_near": 0.12},
+    "paper": {"h_cylinder": 0.05, "h_near": 0.2},
 }
 """Named T-bar meshes (overrides of :data:`TBAR_DEFAULTS`): ``small`` (for tests),
 ``default`` (the demo's) and ``paper`` (the finer run)."""

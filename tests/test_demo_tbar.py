@@ -77,19 +77,17 @@ def test_increments_add_up_to_the_travel():
 @pytest.mark.serial
 @pytest.mark.parametrize("ranks", [1, 2])
 def test_tbar_levels_off_near_the_exact_factor(tmp_path, ranks):
-    args = ["--mesh", "small", "--travel", "0.6", "--step", "0.1", "--early-step", "0.02"]
-    args += ["--early-travel", "0.1"]
-    if ranks == 2:
-        args += ["--no-xdmf"]
+    # 7 steps of 0.02 D; N is level from about 0.04 D on.
+    args = ["--mesh", "small", "--travel", "0.14", "--plateau-from", "0.06"]
     s = run_demo("demo_tbar.py", tmp_path, *args, ranks=ranks, timeout=400)[1]
     assert s["failed"] is None and s["ranks"] == ranks
     assert s["N_exact"] == pytest.approx(2 * np.pi + 4 * np.sqrt(2), rel=1e-12)
-    assert s["displacement"][-1] == pytest.approx(0.6, rel=1e-12)
+    assert s["displacement"][-1] == pytest.approx(0.14, rel=1e-12)
     assert s["lost_particles"] == 0
     # Filled integration, ν = 0.49: the particle volume changes only elastically.
     assert max(abs(v) for v in s["volume_change"]) < 5e-3
     lo, hi = SMALL_MESH_BAND
-    late = [n for n, d in zip(s["N"], s["displacement"], strict=True) if d >= 0.5 - 1e-12]
+    late = [n for n, d in zip(s["N"], s["displacement"], strict=True) if d >= 0.06 - 1e-12]
     assert late and all(lo * s["N_exact"] <= n <= hi * s["N_exact"] for n in late), late
     assert s["plateau_min"] == pytest.approx(min(late)) and s["plateau_max"] == max(late)
     # The drag force is N c_u D L.
