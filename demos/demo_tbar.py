@@ -29,16 +29,17 @@
 # Outputs in `--out`: `summary.json`, `tbar_N.png` (N against travel; eps_p around the
 # cylinder at the end), `mesh.xdmf` and `particles.xdmf` (every `--write-every` steps),
 # `checkpoint_<formulation>/` (with `--checkpoint-every K`; `--restart OUT` continues).
-# summary.json keys: `displacement` (travel after each step, in D, from 0), `N` (from 0),
-# `N_exact` (11.94), `N_smooth`, `force` (drag force on the cylinder's condition, from 0),
-# `plateau_from` (in D), `plateau_min`, `plateau_max`, `plateau_mean` (N from
-# `plateau_from` on), `within_3pct`, `lost_particles`, `particles_crossed` (per step),
-# `volume_change` (total particle volume / initial − 1, per step), `newton_solves`,
-# `cuts` (per step), `run_time`, `mesh`, `parents`, `particles`, `ranks`, `diameter`,
-# `c_u`, `E`, `nu`, `thickness`, `slab_half_width`, `travel`, `step`, `early_step`,
-# `early_travel`, `formulation`, `integration`, `rule`, `zone_stretch` (lengths of the
-# zones behind and ahead, current / initial, at the end), `failed` (why the run stopped, or
-# null; the demo then exits with status 1), `restarted_from`, `checkpoints`.
+# summary.json keys (written after every step): `displacement` (travel after each step,
+# in D, from 0), `N` (from 0), `N_exact` (11.94), `N_smooth`, `force` (drag force on the
+# cylinder's condition, from 0), `plateau_from` (in D), `plateau_min`, `plateau_max`,
+# `plateau_mean` (N from `plateau_from` on), `within_3pct`, `lost_particles`,
+# `particles_crossed` (per step), `volume_change` (total particle volume / initial − 1, per
+# step), `newton_solves`, `cuts`, `step_time` (s, per step), `run_time`, `mesh`, `parents`,
+# `particles`, `ranks`, `diameter`, `c_u`, `E`, `nu`, `thickness`, `slab_half_width`,
+# `travel`, `step`, `early_step`, `early_travel`, `formulation`, `integration`, `rule`,
+# `zone_stretch` (lengths of the zones behind and ahead, current / initial, at the end),
+# `failed` (why the run stopped, or null; the demo then exits with status 1),
+# `restarted_from`, `checkpoints`.
 
 # %%
 import argparse
@@ -201,7 +202,31 @@ if not args.no_xdmf:
 # thick, would be sheared by more than its own thickness in one step). After each step the
 # resistance factor is $N = F / (c_u D L)$.
 
+
 # %%
+def write_summary(run_time: float) -> dict | None:
+    """Write summary.json on rank 0 (after every step, so a stopped run keeps its record)."""
+    if not run.rank0:
+        return None
+    check = tbar.plateau(np.array(rec["N"]), np.array(rec["displacement"]), args.plateau_from)
+    behind, ahead = grid.stretches()
+    summary = {
+        **parameters,
+        **rec,
+        **check,
+        "lost_particles": rec["lost_particles"][-1],
+        "lost_particles_per_step": rec["lost_particles"],
+        "thickness": thickness,
+        "parents": int(num_parents),
+        "particles": int(start[2]),
+        "zone_stretch": {"behind": behind, "ahead": ahead},
+        "run_time": run_time,
+        **run.restart_record([form], restarts),
+    }
+    write_json(args.out / "summary.json", summary)
+    return summary
+
+
 for k in range(first, steps + 1):
     tbar.set_advance(body, advances[k - 1] * D)
     try:
@@ -222,6 +247,8 @@ for k in range(first, steps + 1):
     rec["lost_particles"].append(int(start[2] - now[2]))
     rec["newton_solves"].append(result.iterations)
     rec["cuts"].append(result.cuts)
+    rec.setdefault("step_time", []).append(result.wall_time)
+    write_summary(time.perf_counter() - t0)
     run.log(
         f"step {k:3d} travel {travel:6.3f} D: N = {force / scale:7.4f} "
         f"({force / scale / tbar.N_ROUGH:6.4f} N_exact), Newton {result.iterations}, cuts "
@@ -243,23 +270,9 @@ slab = tbar.section_slab(prob.particles, comm)
 # ## Summary and plot: N against travel
 
 # %%
+summary = write_summary(run_time)
 if run.rank0:
-    check = tbar.plateau(np.array(rec["N"]), np.array(rec["displacement"]), args.plateau_from)
-    behind, ahead = grid.stretches()
-    summary = {
-        **parameters,
-        **rec,
-        **check,
-        "lost_particles": rec["lost_particles"][-1],
-        "lost_particles_per_step": rec["lost_particles"],
-        "thickness": thickness,
-        "parents": int(num_parents),
-        "particles": int(start[2]),
-        "zone_stretch": {"behind": behind, "ahead": ahead},
-        "run_time": run_time,
-        **run.restart_record([form], restarts),
-    }
-    write_json(args.out / "summary.json", summary)
+    check = summary
     print(
         f"N from {args.plateau_from} D on: {check['plateau_min']} .. {check['plateau_max']} "
         f"(exact {tbar.N_ROUGH:.4f}), within 3 %: {check['within_3pct']}, "
