@@ -31,8 +31,8 @@ def test_tbar_mesh_tags_and_zone_planes():
         comm, diameter=2.0, h_cylinder=0.25, h_near=0.5, h_far=1.5
     )
     x = msh.geometry.x
-    lo = comm.allreduce(x.min(axis=0), op=MPI.MIN)
-    hi = comm.allreduce(x.max(axis=0), op=MPI.MAX)
+    lo = np.array([comm.allreduce(float(v), op=MPI.MIN) for v in x.min(axis=0)])
+    hi = np.array([comm.allreduce(float(v), op=MPI.MAX) for v in x.max(axis=0)])
     assert np.allclose(lo, [-2.0 * 4.75, -6.0, 0.0]) and np.allclose(hi, [2.0 * 6.75, 6.0, 0.2])
     # Every cell is tagged soil; no cell straddles the zone planes x = ±w = ±3.5.
     num = msh.topology.index_map(3).size_local
