@@ -17,12 +17,13 @@ import dolfinx.mesh
 from fenicsx_mpm.scenes import tbar
 from fenicsx_mpm.tbar_mesh import TBAR_TAGS, create_tbar_mesh
 
-# The small mesh (h = 0.14 D on the cylinder) overestimates the limit force: refinement
-# at the cylinder brings N down towards 11.94 roughly in proportion to the element size
-# there (demos/README.md, T-bar); at h = 0.14 D it is 6-8 % above. The band allows that
-# discretisation error and nothing more: a smooth cylinder (9.14), a lost layer of the
-# rough condition or a locking formulation would all fall outside it.
-SMALL_MESH_BAND = (1.0, 1.10)
+# The small mesh (h = 0.14 D on the cylinder) overestimates the limit force. The excess
+# falls in proportion to h (demos/README.md, T-bar: +5.8 % at 0.1 D, +2.9 % at 0.05 D with
+# steps of 0.01 D, extrapolating to 11.95); at 0.14 D and steps of 0.02 D it is +8.3 %
+# (N = 12.93), and a step halved by the step cutting raises N by about 1.5 % more. The
+# band allows that discretisation error and little else: a smooth cylinder (9.14) or the
+# loss of the rough condition falls below it.
+SMALL_MESH_BAND = (1.0, 1.12)
 
 
 def test_tbar_mesh_tags_and_zone_planes():
