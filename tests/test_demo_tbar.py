@@ -22,7 +22,8 @@ from fenicsx_mpm.tbar_mesh import TBAR_TAGS, create_tbar_mesh
 # steps of 0.01 D, extrapolating to 11.95); at 0.14 D and steps of 0.02 D it is +8.3 %
 # (N = 12.93), and a step halved by the step cutting raises N by about 1.5 % more. The
 # band allows that discretisation error and little else: a smooth cylinder (9.14) or the
-# loss of the rough condition falls below it.
+# loss of the rough condition falls below it, unmodified F (locking: N = 20.7 at 0.06 D on
+# this mesh) far above.
 SMALL_MESH_BAND = (1.0, 1.12)
 
 
