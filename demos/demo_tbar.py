@@ -149,7 +149,7 @@ run.log(
 # %%
 t0 = time.perf_counter()
 V = displacement_space(msh)
-body = tbar.cylinder_body(D)
+body = tbar.cylinder_body()
 tbar.set_advance(body, advances[0] * D)
 particles = create_particles(msh, args.rule, cell_tags=cell_tags, tags=TBAR_TAGS["soil"])
 try:
@@ -230,10 +230,9 @@ def write_summary(run_time: float) -> dict | None:
 for k in range(first, steps + 1):
     tbar.set_advance(body, advances[k - 1] * D)
     try:
-        grid.check_step(1.0)
         result = prob.solve_step()
     except (ConvergenceError, LostParticlesError, ValueError) as err:
-        rec["failed"] = f"step {k}: {err}"
+        rec["failed"] = f"step {k}: {err}"  # (a ValueError: squeezed past max_compression)
         run.log(rec["failed"])
         break
     force = float(result.axial_forces["cylinder"])

@@ -58,7 +58,7 @@ def increments(travel: float, step: float, early_step: float, early_travel: floa
     return np.array(out)
 
 
-def cylinder_body(diameter: float) -> RigidBodyMotion:
+def cylinder_body() -> RigidBodyMotion:
     """The cylinder's motion: a translation along :data:`DIRECTION` (its axis for the grid).
 
     The rates are set per step by :func:`set_advance`.
