@@ -32,6 +32,15 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
             "`python demos/tutorial_footing.py` (its defaults), one process",
         ),
     ],
+    "demo_tbar": [
+        (
+            "tbar_N.png",
+            "Resistance factor N = F/(c_u D L) of the rough T-bar against travel on the default "
+            "mesh (h = 0.1 D at the cylinder), with 11.94 ± 3 % and 9.14; the run stopped at "
+            "0.72 D",
+            "`mpiexec -n 2 python demos/demo_tbar.py --max-iterations 15 --checkpoint-every 5`",
+        ),
+    ],
     "demo_uniaxial_stretch": [
         (
             "stretch_tau22.png",
