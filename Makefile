@@ -42,7 +42,7 @@ test-mpi: $(STAMP)
 MPI3_TESTS ?= tests/test_bad_input.py tests/test_checkpoint.py tests/test_generation.py \
 	tests/test_io.py tests/test_migration.py tests/test_projection.py tests/test_resources.py \
 	tests/test_search.py tests/test_large_rotation.py tests/test_vtkhdf.py \
-	tests/test_mixed_integration.py tests/test_loads.py \
+	tests/test_mixed_integration.py tests/test_loads.py tests/test_motion_parallel.py \
 	'tests/test_problem.py::test_parallel_run_equals_serial_run_with_migration[F]'
 
 test-mpi3: $(STAMP)
