@@ -32,6 +32,29 @@ MOTIONS = ("reset", "follow", "rotation", "screw", "zoned")
 DTHETA, ADVANCE = 0.05, 0.005  # 4 steps keep the grid's ends within the particles
 
 
+def blade_scene_facets(msh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Facets of the blade scene: the blade (y = 0, |x| < 0.5, 0.25 < z < 0.75), the outer
+    wall r = 1 and the ends z = 0, 1."""
+    fdim = msh.topology.dim - 1
+    blade = dolfinx.mesh.locate_entities(
+        msh,
+        fdim,
+        lambda x: (
+            np.isclose(x[1], 0.0)
+            & (np.abs(x[0]) < 0.5 + 1e-9)
+            & (x[2] > 0.25 - 1e-9)
+            & (x[2] < 0.75 + 1e-9)
+        ),
+    )
+    outer = dolfinx.mesh.locate_entities_boundary(
+        msh, fdim, lambda x: np.isclose(x[0] ** 2 + x[1] ** 2, 1.0)
+    )
+    ends = dolfinx.mesh.locate_entities_boundary(
+        msh, fdim, lambda x: np.isclose(x[2], 0.0) | np.isclose(x[2], 1.0)
+    )
+    return blade, outer, ends
+
+
 def _scene(kind: str) -> tuple[MPMProblem, RigidBodyMotion]:
     msh = _cylinder(4, 4)
     axis, centre = (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
@@ -57,23 +80,7 @@ def _scene(kind: str) -> tuple[MPMProblem, RigidBodyMotion]:
         petsc_options=SUPERLU if COMM.size > 1 else None,
         petsc_options_prefix=f"ckpt_motion_{kind}_",
     )
-    fdim = msh.topology.dim - 1
-    blade = dolfinx.mesh.locate_entities(
-        msh,
-        fdim,
-        lambda x: (
-            np.isclose(x[1], 0.0)
-            & (np.abs(x[0]) < 0.5 + 1e-9)
-            & (x[2] > 0.25 - 1e-9)
-            & (x[2] < 0.75 + 1e-9)
-        ),
-    )
-    outer = dolfinx.mesh.locate_entities_boundary(
-        msh, fdim, lambda x: np.isclose(x[0] ** 2 + x[1] ** 2, 1.0)
-    )
-    ends = dolfinx.mesh.locate_entities_boundary(
-        msh, fdim, lambda x: np.isclose(x[2], 0.0) | np.isclose(x[2], 1.0)
-    )
+    blade, outer, ends = blade_scene_facets(msh)
     prob.set_bcs(
         [
             prescribed_rotation(

@@ -191,6 +191,13 @@ def test_filled_integration_tangent_is_consistent_after_crossing(formulation):
     du0 += 1e-4 * np.stack([np.sin(3 * x[:, 1]), np.cos(2 * x[:, 0]), x[:, 0] * x[:, 1]], 1).ravel()
     d = np.stack([np.cos(x[:, 2] + x[:, 0]), np.sin(2 * x[:, 1]), x[:, 1] ** 2], 1).ravel()
 
+    assert_taylor_rate_two(prob, du0, d)
+
+
+def assert_taylor_rate_two(prob, du0: np.ndarray, d: np.ndarray) -> None:
+    """The remainder ‖r(Δu₀ + h d) − r(Δu₀) − h K d‖ falls at rate 2 in h (Taylor test)."""
+    comm = prob.comm
+
     def norm(v):
         return np.sqrt(comm.allreduce(float(v @ v), op=MPI.SUM))
 

@@ -22,6 +22,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+from test_large_rotation import assert_taylor_rate_two
 
 import dolfinx
 
@@ -269,21 +270,4 @@ def test_mixed_integration_tangent_is_consistent_after_crossing(formulation):
     )
     d = np.stack([np.cos(xn[:, 2] + xn[:, 0]), np.sin(2 * xn[:, 1]), xn[:, 1] ** 2], 1).ravel()
 
-    def norm(v):
-        return np.sqrt(comm.allreduce(float(v @ v), op=MPI.SUM))
-
-    r0, K, _ = prob.linearisation(du0)
-    xv, yv = K.createVecs()
-    xv.array[:] = d[: r0.size]
-    K.mult(xv, yv)
-    Kd = yv.array.copy()
-    for obj in (xv, yv, K):
-        obj.destroy()
-    errors = []
-    for h in (1e-5, 5e-6, 2.5e-6, 1.25e-6):
-        rh, Kh, _ = prob.linearisation(du0 + h * d)
-        Kh.destroy()
-        errors.append(norm(rh - r0 - h * Kd))
-    rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    assert errors[0] < 5e-2 * 1e-5 * norm(Kd), errors
-    assert np.all(rates > 1.9), rates
+    assert_taylor_rate_two(prob, du0, d)

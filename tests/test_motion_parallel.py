@@ -19,6 +19,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+from test_checkpoint_motions import blade_scene_facets
 from test_large_rotation import by_gid, cylinder_mesh
 
 import dolfinx
@@ -69,23 +70,7 @@ def _zoned(comm: MPI.Comm, steps: int = 3) -> MPMProblem:
         mesh_motion=ZonedGrid(grid_body, (0.25, 0.75)),
         petsc_options_prefix="par_zoned_",
     )
-    fdim = msh.topology.dim - 1
-    blade = dolfinx.mesh.locate_entities(
-        msh,
-        fdim,
-        lambda x: (
-            np.isclose(x[1], 0.0)
-            & (np.abs(x[0]) < 0.5 + 1e-9)
-            & (x[2] > 0.25 - 1e-9)
-            & (x[2] < 0.75 + 1e-9)
-        ),
-    )
-    outer = dolfinx.mesh.locate_entities_boundary(
-        msh, fdim, lambda x: np.isclose(x[0] ** 2 + x[1] ** 2, 1.0)
-    )
-    ends = dolfinx.mesh.locate_entities_boundary(
-        msh, fdim, lambda x: np.isclose(x[2], 0.0) | np.isclose(x[2], 1.0)
-    )
+    blade, outer, ends = blade_scene_facets(msh)
     prob.set_bcs(
         [
             prescribed_rotation(
