@@ -65,7 +65,8 @@ def screw_shaft(beta_deg: float, steps: int = STEPS):
     wall = fixed(V, tags.find(OUTER), name="wall")
     ends = fixed(V, np.concatenate([tags.find(TOP), tags.find(BOTTOM)]), components=(0, 1))
     x = V.tabulate_dof_coordinates()
-    ring = np.flatnonzero(np.hypot(x[:, 0], x[:, 1]) < graded_radii(A, B, 5, 0.01)[1] + 1e-9)
+    r1 = graded_radii(A, B, MESH["n_r"], MESH["first"])[1]  # the first layer's outer radius
+    ring = np.flatnonzero(np.hypot(x[:, 0], x[:, 1]) < r1 + 1e-9)
     ends = ends.on_nodes(np.setdiff1d(ends.nodes, np.union1d(shaft.nodes, ring)))
     prob = MPMProblem(
         msh,
