@@ -93,6 +93,9 @@ def screw_shaft(beta_deg: float, steps: int = STEPS):
     return np.array(T), np.array(F), prob
 
 
+# Serial only: 45 load steps in all (about 4 minutes); the moving grids under MPI are checked
+# by tests/test_motion_parallel.py, and this run gives the same numbers on 2 ranks.
+@pytest.mark.serial
 @pytest.mark.parametrize("beta_deg", [0.0, 45.0, 90.0])
 def test_screw_shaft_reaches_the_limit_torque_and_axial_force(beta_deg):
     T, F, prob = screw_shaft(beta_deg)
