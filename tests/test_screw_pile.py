@@ -101,3 +101,29 @@ def test_short_installation(tmp_path):
     assert max(abs(v) for v in s["volume_change"]) < 1e-3
     for key in ("newton_solves", "cuts", "step_size", "step_reason", "particles_crossed"):
         assert len(s[key]) == n
+
+
+def test_soil_strength_by_depth_and_the_interface_layer():
+    from mpi4py import MPI
+
+    from fenicsx_mpm.pile_mesh import load_pile_mesh
+
+    g = PILE_MESHES["small"]
+    msh, cell_tags, facet_tags = load_pile_mesh(MPI.COMM_WORLD, "small")
+    soil = pile.Soil(c_u=2.0, cu_gradient=3.0, alpha=0.5)
+    p = pile.soil_particles(msh, cell_tags, facet_tags, g, soil)
+    c_u = soil.reference_strength / np.sqrt(2.0) * p.strength
+    # The layer: cells with three vertices on a pile facet (found here from the vertices).
+    tags = [g.tags()[k] for k in ("shaft", "tip", "helix_0")]
+    fv = msh.topology.connectivity(2, 0)
+    pile_vertices = {tuple(sorted(fv.links(f))) for t in tags for f in facet_tags.find(t)}
+    cv = msh.topology.connectivity(3, 0)
+    touching = np.array(
+        [
+            any(tuple(sorted(np.delete(cv.links(c), k))) in pile_vertices for k in range(4))
+            for c in p.cell
+        ]
+    )
+    assert 0 < touching.sum() < len(p)
+    expected = (2.0 + 3.0 * np.maximum(-p.x[:, 2], 0.0)) * np.where(touching, 0.5, 1.0)
+    np.testing.assert_allclose(c_u, expected, rtol=1e-12)

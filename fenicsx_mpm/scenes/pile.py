@@ -310,7 +310,9 @@ def interface_cells(msh: dolfinx.mesh.Mesh, facet_tags, geometry: PileGeometry) 
     msh.topology.create_connectivity(tdim - 1, tdim)
     f2c = msh.topology.connectivity(tdim - 1, tdim)
     facets = _facets(facet_tags, pile_part_tags(geometry).values())
-    cells = np.concatenate([f2c.links(f) for f in facets]) if facets.size else np.zeros(0)
+    offsets = f2c.offsets
+    # Each pile facet is on the boundary: one cell, at its offset.
+    cells = f2c.array[offsets[facets]] if facets.size else np.zeros(0, dtype=np.int32)
     owned = msh.topology.index_map(tdim).size_local
     return np.unique(cells[cells < owned]).astype(np.int32)
 
