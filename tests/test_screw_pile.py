@@ -81,6 +81,7 @@ def test_estimate_is_the_analytical_decomposition():
     assert est["helix_terms"]["helix_0"]["faces_force"] == pytest.approx(2 * cu * p * (R - rs))
 
 
+@pytest.mark.serial
 def test_short_installation(tmp_path):
     _, s = run_demo(
         DEMO, tmp_path, "--rotation", "0.004", "--dtheta", "0.002", "--no-xdmf", timeout=600
