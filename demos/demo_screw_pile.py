@@ -69,7 +69,7 @@ add("--embedment", type=float, default=base.embedment, help="depth of the tip")
 add("--tip", choices=["flat", "cone"], default=base.tip)
 add("--advance-ratio", type=float, default=1.0, help="advance per revolution / pitch")
 add("--advance-per-rev", type=float, default=None, help="advance per revolution (overrides AR)")
-add("--rotation", type=float, default=0.06, help="total rotation (rad)")
+add("--rotation", type=float, default=0.03, help="total rotation (rad)")
 add("--dtheta", type=float, default=0.006, help="largest rotation per step (rad)")
 add("--c-u", type=float, default=1.0, help="undrained strength at the ground")
 add("--cu-gradient", type=float, default=0.0, help="increase of c_u per unit depth")
@@ -221,7 +221,10 @@ totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particl
 # grows while Newton converges in a few solves and the children's strain per step stays
 # below 10 %, the largest being at the corners of the helix's end faces, up to
 # `--dtheta`), and every step records the torque and vertical force, total and by part,
-# beside the analytical estimate at the current depth.
+# beside the analytical estimate at the current depth. On the small mesh the torque levels
+# off from about 0.012 rad on, 27 % above the estimate (a coarse band at the helix
+# faces); at 0.039 rad Newton stalls at an out-of-balance force of 1e-4 whatever the cut,
+# so the default stops at 0.03 rad.
 
 # %%
 keys = ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
