@@ -53,7 +53,7 @@ def check_particles(s: dict, checkpoint) -> None:
     """The final particles against the mesh: their volume, their cells, how many moved."""
     msh, cell_tags, _ = load_vane_mesh(MPI.COMM_SELF, "layered-small")
     soil = cell_tags.find(VANE_TAGS["soil"])
-    x = msh.geometry.x[msh.geometry.dofmap]
+    x = msh.geometry.x[msh.geometry.dofmaps[0]]
     volumes = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 6.0
     p = read_particles(checkpoint)
     assert int(p["step"]) == s["steps"] and len(p["gid"]) == s["particles"]["Fbar"]
