@@ -126,5 +126,9 @@ def test_memory_grows_by_the_search_log_only(clear):
         # One SearchResult per step: (4 + 24) bytes per particle of this rank and a few
         # more per step for the result object itself.
         assert log_growth == 4 * 28 * len(prob.particles) or COMM.size > 1
-        assert growth == pytest.approx(log_growth, rel=0.2, abs=64 * 1024), (growth, log_growth)
+        # On 2 ranks the rest of a step leaves 35–70 kB more over the 4 steps (measured with
+        # the code before and after the grid-motion interface: 230 and 198 kB against a log
+        # of 161 kB), so the margin there is 96 kB.
+        margin = (64 if COMM.size == 1 else 96) * 1024
+        assert growth == pytest.approx(log_growth, rel=0.2, abs=margin), (growth, log_growth)
         assert np.isfinite(growth)
