@@ -108,11 +108,9 @@ class SurfaceLoad:
             q = self._initial_area[:, None] * value[None, :] / 3.0
         else:
             q = -float(value) * self._area_vectors(x) / 3.0
-        out = np.zeros(X.shape[0] * 3)
-        dofs = (self.triangles[:, :, None] * 3 + np.arange(3)).reshape(-1, 3)
-        forces = np.repeat(q, 3, axis=0)
-        np.add.at(out, dofs.ravel(), forces.ravel())
-        return out
+        dofs = self.triangles[:, :, None] * 3 + np.arange(3)  # (m, 3 nodes, 3 components)
+        forces = np.broadcast_to(q[:, None, :], dofs.shape)
+        return np.bincount(dofs.ravel(), forces.ravel(), minlength=X.shape[0] * 3)
 
     def commit(self, fraction: float) -> None:
         """Add ``fraction`` of the step's increment to the load (once per (sub)step)."""

@@ -225,13 +225,11 @@ class GridStep:
             them).
         turn: The grid's rotation over the (sub)step, ``shape=(3, 3)``, or ``None``: the
             previous increment is carried with it to start the next step's Newton.
-        state: The motion's state after the step (for :meth:`GridMotion.commit`).
     """
 
     Ug: np.ndarray
     to_mesh: Any
     turn: np.ndarray | None
-    state: Any = None
 
 
 class GridMotion(ABC):

@@ -126,7 +126,7 @@ class Soil:
 
     @property
     def reference_strength(self) -> float:
-        """The material's ρ_y: √2 times the largest c_u of the soil's top metre-scale."""
+        """The material's ρ_y: √2 max(c_u0, |k|); particles carry c_u(z) as a multiple of it."""
         return math.sqrt(2.0) * max(self.c_u, abs(self.cu_gradient), 1e-300)
 
     def material(self) -> HenckyVonMises:
