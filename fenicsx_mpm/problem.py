@@ -46,7 +46,7 @@ from fenicsx_mpm.particle_update import (
     update_particles,
 )
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.search import create_search
+from fenicsx_mpm.search import create_search, face_table
 from fenicsx_mpm.step_assembly import StepFailure, StepSystem
 from fenicsx_mpm.subdivision import check_parent_mesh
 from fenicsx_mpm.timing import Timings
@@ -286,6 +286,8 @@ class MPMProblem:
         if integration not in INTEGRATIONS:
             raise ValueError(f"integration must be one of {INTEGRATIONS}, got {integration!r}")
         self.integration = integration
+        # Filled and mixed integration also integrate the voids the material encloses.
+        self._faces = None if integration == "particles" else face_table(msh)
         self.timings = Timings()
         self._last_grid_rotation: np.ndarray | None = None  # the grid's turn in the last step
         self.on_lost = on_lost
@@ -644,6 +646,7 @@ class MPMProblem:
                 timings=self.timings,
                 integration=self.integration,
                 surface_force=assemble_loads(self.loads, self.V, self._X_nodes, x_nodes, fraction),
+                faces=self._faces,
             )
 
     def _attempt(self, fraction: float, attempts: list, out: dict, *, extrapolate: bool):

@@ -53,6 +53,7 @@ __all__ = [
     "WalkingSearch",
     "build_neighbour_table",
     "create_search",
+    "face_table",
     "pull_back",
 ]
 
@@ -97,6 +98,16 @@ def build_neighbour_table(msh: dolfinx.mesh.Mesh) -> np.ndarray:
         between this rank's local mesh and another rank's cells.
     """
     return _neighbours(msh)[0]
+
+
+def face_table(msh: dolfinx.mesh.Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """The neighbour table and which of its ``-1`` faces lie on the domain boundary.
+
+    Collective. Returns :func:`build_neighbour_table` and a mask of the same shape,
+    ``True`` where a face is on the boundary of the global mesh (not between ranks).
+    """
+    ne, c2f, opposite = _neighbours(msh)
+    return ne, _exterior_faces(msh, ne, c2f, opposite)
 
 
 def _neighbours(msh: dolfinx.mesh.Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,9 +36,21 @@ from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.subdivision import CHILD_NODES
 from fenicsx_mpm.timing import Timings
 
-__all__ = ["FILL_FRACTION", "ChildSums", "StepFailure", "StepSystem", "filled_parents"]
+__all__ = [
+    "FILL_FRACTION",
+    "MAX_VOID_PARENTS",
+    "ChildSums",
+    "StepFailure",
+    "StepSystem",
+    "enclosed_voids",
+    "filled_parents",
+]
 
 _ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
+
+MAX_VOID_PARENTS = 4
+"""The largest group of empty parents, enclosed by the material, taken as a void that
+filled and mixed integration fill (:func:`enclosed_voids`)."""
 
 FILL_FRACTION = 0.9
 """Mixed integration: a parent counts as filled when its particles' current volumes add up
@@ -106,9 +118,13 @@ class StepSystem:
             :func:`_integration_points`) or ``"mixed"`` (filled where the material fills
             the parent, see :func:`filled_parents`).
         surface_force: Nodal forces of surface loads on the local DOFs, or ``None``.
+        faces: :func:`~fenicsx_mpm.search.face_table` of the mesh: with filled or mixed
+            integration an empty parent enclosed by the material is then integrated too
+            (:func:`enclosed_voids`); ``None``: never.
 
     Attributes:
-        cells: Active parents (holding particles), sorted.
+        cells: Active parents (holding particles, or enclosed voids), sorted.
+        voids: The enclosed empty parents among them.
         filled: Which active parents are integrated over their whole volume.
         free: Owned free DOFs (active, unconstrained), local indices.
         active: Mask of owned active DOFs.
@@ -134,6 +150,7 @@ class StepSystem:
         timings: Timings,
         integration: str = "particles",
         surface_force: np.ndarray | None = None,
+        faces: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.forms, self.particles, self.materials = forms, particles, materials
         self.msh, self.V = forms.V.mesh, forms.V
@@ -143,7 +160,12 @@ class StepSystem:
         imap = self.V.dofmap.index_map
         self.num_owned = imap.size_local * 3
         p = particles
-        self.cells = np.unique(p.cell).astype(np.int32)
+        occupied = np.unique(p.cell).astype(np.int32)
+        sources = np.empty((0, 4 * MAX_VOID_PARENTS), dtype=np.int32)
+        self.voids = sources[:, 0]
+        if integration != "particles" and faces is not None:
+            self.voids, sources = enclosed_voids(self.msh, occupied, *faces)
+        self.cells = np.union1d(occupied, self.voids).astype(np.int32)
         nslots = self.cells.size * 8
         slot = np.searchsorted(self.cells, p.cell) * 8 + p.child
         self.vol_child = np.repeat(child_volume0[self.cells], 8)[:, None]
@@ -163,9 +185,14 @@ class StepSystem:
             held.reshape(-1, 8).sum(axis=1),
             volume.reshape(-1, 8).sum(axis=1),
         )
+        void_at = np.searchsorted(self.cells, self.voids)
+        fill[void_at] = True
         self.filled = fill
         self._fill_slot = np.repeat(fill, 8)
-        points = _integration_points(p, slot, held, volume, self._fill_slot)
+        # Each void's neighbours holding particles, as positions in ``cells`` (-1: none).
+        known = (sources >= 0) & np.isin(sources, occupied)
+        at = np.where(known, np.searchsorted(self.cells, np.where(known, sources, 0)), -1)
+        points = _integration_points(p, slot, held, volume, self._fill_slot, (void_at, at))
         self.num_particles = len(p)
         self.num_virtual = points["slot"].size - len(p)
         self.sums = ChildSums(points["slot"], nslots)
@@ -542,7 +569,12 @@ def filled_parents(
 
 
 def _integration_points(
-    p: ParticleSet, slot: np.ndarray, held: np.ndarray, volume: np.ndarray, fill: np.ndarray
+    p: ParticleSet,
+    slot: np.ndarray,
+    held: np.ndarray,
+    volume: np.ndarray,
+    fill: np.ndarray,
+    voids: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """The points the children are integrated at: the particles, and in filled parents more.
 
@@ -555,7 +587,9 @@ def _integration_points(
     its centroid whose history (bᵉ, ε_p) is the volume-weighted mean of its parent's
     particles (as Gauss points of filled elements take their state from the material
     points). Children of the other parents keep their particles' volumes. The scaling is
-    fixed within the step, so the tangent stays consistent.
+    fixed within the step, so the tangent stays consistent. The children of an enclosed
+    void (:func:`enclosed_voids`) get the volume-weighted mean history of the particles of
+    the parents around it.
 
     Args:
         p: The particles at the start of the step.
@@ -563,6 +597,8 @@ def _integration_points(
         held: Particle volume each active child holds, ``shape=(num_slots,)``.
         volume: Each active child's volume at the start of the step.
         fill: Whether each active child's parent is filled, ``shape=(num_slots,)``.
+        voids: The positions of the voids among the active parents, and of the parents
+            holding particles around each (``shape=(k, m)``, ``-1``: none), or ``None``.
 
     Returns:
         ``slot``, ``be``, ``eps_p``, ``volume0`` and ``material`` of the points, the
@@ -581,32 +617,101 @@ def _integration_points(
     nparents = held.size // 8
     scale = np.divide(volume, held, out=np.ones_like(held), where=fill & (held > 0))
     parent = slot // 8
-    # Every active parent holds particles, so an empty child of a filled one was emptied.
+    # An empty child of a filled parent was emptied (or belongs to a void).
     empty = np.flatnonzero((held == 0) & fill)
     of = empty // 8  # the parent of each emptied child
-    v = np.bincount(parent, weights=p.volume, minlength=nparents)
-    v0 = np.bincount(parent, weights=p.volume0, minlength=nparents)
-    be = np.stack(
-        [
-            np.bincount(parent, weights=p.volume * p.be[:, i, j], minlength=nparents)
-            for i in range(3)
-            for j in range(3)
-        ],
-        axis=1,
-    ).reshape(-1, 3, 3)
-    eps_p = np.bincount(parent, weights=p.volume * p.eps_p, minlength=nparents)
-    strength = np.bincount(parent, weights=p.volume * p.strength, minlength=nparents)
-    first = np.empty(nparents, dtype=np.int64)
+    # Volume-weighted sums over each parent's particles: V, V₀, V bᵉ, V ε_p, V strength.
+    weights = [p.volume, p.volume0, *(p.volume * p.be.reshape(-1, 9).T), p.volume * p.eps_p]
+    weights.append(p.volume * p.strength)
+    sums = np.stack([np.bincount(parent, w, minlength=nparents) for w in weights], axis=1)
+    first = np.full(nparents, -1, dtype=np.int64)
     first[parent[::-1]] = np.arange(len(p))[::-1]  # a particle of each parent (its material)
+    if voids is not None and voids[0].size:
+        at, around = voids
+        sums[at] = np.where((around >= 0)[:, :, None], sums[np.maximum(around, 0)], 0.0).sum(1)
+        source = np.where(around >= 0, first[np.maximum(around, 0)], -1)
+        first[at] = source.max(axis=1)  # a particle of a neighbour: the void's material
+    v, v0, be, eps_p, strength = sums[:, 0], sums[:, 1], sums[:, 2:11], sums[:, 11], sums[:, 12]
     return {
         "slot": np.concatenate([slot, empty]),
-        "be": np.concatenate([p.be, be[of] / v[of, None, None]]),
+        "be": np.concatenate([p.be, (be[of] / v[of, None]).reshape(-1, 3, 3)]),
         "eps_p": np.concatenate([p.eps_p, eps_p[of] / v[of]]),
         # V₀ such that V₀ J = the child's volume, J the parent's mean J = Σ V / Σ V₀.
         "volume0": np.concatenate([p.volume0 * scale[slot], volume[empty] * v0[of] / v[of]]),
         "material": np.concatenate([p.material, p.material[first[of]]]),
         "strength": np.concatenate([p.strength, strength[of] / v[of]]),
     }
+
+
+def enclosed_voids(
+    msh: dolfinx.mesh.Mesh, occupied: np.ndarray, neighbours: np.ndarray, exterior: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The empty parents the material encloses: holes that streaming particles leave.
+
+    With 8 particles per parent, parents inside the material can be left without any once
+    particles stream through the mesh (ahead of a T-bar where the flow divides, behind it
+    where it closes). Unintegrated, they are a void in the body: their own nodes have no
+    stiffness, the increment there is arbitrary, and when particles enter again Newton
+    starts from that increment and stalls. A void is a face-connected group of at most
+    :data:`MAX_VOID_PARENTS` owned parents without particles whose every outer face borders
+    a parent that holds particles (on any rank) or lies on the domain boundary, with at
+    least one such parent owned here (their particles give the void's state). A free
+    surface borders a region of empty parents larger than that, so it is never taken.
+
+    Collective.
+
+    Args:
+        msh: The mesh.
+        occupied: Owned parents holding particles, sorted.
+        neighbours: The neighbour table and its exterior mask
+        exterior: of :func:`~fenicsx_mpm.search.face_table`.
+
+    Returns:
+        The voids (owned parents, sorted) and, for each, the owned parents holding particles
+        around its group (local cell indices, padded with ``-1``),
+        ``shape=(k, 4 * MAX_VOID_PARENTS)``.
+    """
+    imap = msh.topology.index_map(3)
+    num_owned = imap.size_local
+    flag = dolfinx.la.vector(imap, 1, dtype=np.int32)
+    flag.array[:] = 0
+    flag.array[occupied] = 1
+    flag.scatter_forward()  # the ghosts learn whether their owners hold particles
+    full = flag.array == 1
+    empty = np.flatnonzero(~full[:num_owned]).astype(np.int32)
+    width = 4 * MAX_VOID_PARENTS
+    if empty.size == 0:
+        return empty, np.empty((0, width), dtype=np.int32)
+    around = neighbours[empty]
+    inside = around >= 0
+    nb = np.maximum(around, 0)
+    held = inside & full[nb]
+    # Label the face-connected groups of owned empty parents (smallest member's position).
+    position = np.full(full.size, -1, dtype=np.int64)
+    position[empty] = np.arange(empty.size)
+    linked = np.where(inside & (around < num_owned), position[nb], -1)
+    label = np.arange(empty.size)
+    while True:  # as many passes as the widest group of empty parents is wide
+        joined = np.where(linked >= 0, label[np.maximum(linked, 0)], empty.size).min(axis=1)
+        new = np.minimum(label, joined)
+        if np.array_equal(new, label):
+            break
+        label = new
+    size = np.bincount(label, minlength=empty.size)
+    # A face is closed when it borders the material, the domain boundary or its own group.
+    closed = held | (~inside & exterior[empty]) | (linked >= 0)
+    source = held & (around < num_owned)
+    open_faces = np.bincount(label, weights=(~closed).sum(axis=1), minlength=empty.size)
+    sources = np.bincount(label, weights=source.sum(axis=1), minlength=empty.size)
+    keep = (size[label] <= MAX_VOID_PARENTS) & (open_faces[label] == 0) & (sources[label] > 0)
+    voids = empty[keep]
+    out = np.full((voids.size, width), -1, dtype=np.int32)
+    flat_label = np.repeat(label, 4)
+    flat_source = np.where(source, around, -1).ravel()
+    for row, group in enumerate(label[keep]):  # a handful of voids per step
+        found = flat_source[(flat_label == group) & (flat_source >= 0)]
+        out[row, : found.size] = found
+    return voids, out
 
 
 def _set_quadrature(f: dolfinx.fem.Function, cells: np.ndarray, values: np.ndarray) -> None:

@@ -26,7 +26,7 @@ from test_large_rotation import assert_taylor_rate_two
 
 import dolfinx
 
-from fenicsx_mpm.boundary import fixed, prescribed
+from fenicsx_mpm.boundary import fixed, prescribed, prescribed_displacement
 from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.materials import HenckyVonMises
@@ -271,3 +271,159 @@ def test_mixed_integration_tangent_is_consistent_after_crossing(formulation):
     d = np.stack([np.cos(xn[:, 2] + xn[:, 0]), np.sin(2 * xn[:, 1]), xn[:, 1] ** 2], 1).ravel()
 
     assert_taylor_rate_two(prob, du0, d)
+
+
+# --------------------------------------------------------------------------- enclosed voids
+def _global_faces(msh):
+    """Original index, global vertices and centroid of every cell of the mesh, on every rank."""
+    comm, imap = msh.comm, msh.topology.index_map(3)
+    owned = imap.size_local
+    dofs = msh.geometry.dofmaps[0][:owned]
+    gcell = msh.topology.original_cell_index[:owned]
+    gvert = np.sort(msh.geometry.input_global_indices[dofs], axis=1)
+    centre = msh.geometry.x[dofs].mean(axis=1)
+    keys, rows = _gathered(comm, gcell, np.c_[gvert, centre])
+    return keys, rows[:, :4].astype(np.int64), rows[:, 4:]
+
+
+def _brute_force_voids(vertices, empty, limit):
+    """The cells of every face-connected group of at most ``limit`` empty cells.
+
+    In a box filled with particles but for the groups and a top layer, the top layer's
+    group is far larger than ``limit``, so each group kept borders only cells with
+    particles or the boundary.
+    """
+    faces = {}
+    for c, v in enumerate(vertices):
+        for k in range(4):
+            faces.setdefault(tuple(np.delete(v, k)), []).append(c)
+    neighbours = [[] for _ in vertices]
+    for cells in faces.values():
+        if len(cells) == 2:
+            a, b = cells
+            neighbours[a].append(b)
+            neighbours[b].append(a)
+    seen, voids = set(), set()
+    for start in np.flatnonzero(empty):
+        if start in seen:
+            continue
+        group, todo = {start}, [start]
+        while todo:  # the group's empty cells, face by face
+            c = todo.pop()
+            for n in neighbours[c]:
+                if empty[n] and n not in group:
+                    group.add(n)
+                    todo.append(n)
+        seen |= group
+        if len(group) <= limit:
+            voids |= group
+    return voids
+
+
+def test_enclosed_voids_are_the_small_groups_of_empty_parents_inside_the_material():
+    """Against a brute-force face graph of the whole mesh.
+
+    Emptied in a 6³ box (1296 parents) with particles: one interior parent (a void), two
+    face neighbours (a void), five connected parents (too many), and the top layer (a
+    free surface, not a void). Serially the voids are exactly the first three parents;
+    on several ranks a group split between ranks or without a neighbour on its owner is
+    left unfilled, so they are a subset, never a parent at the surface.
+    """
+    from fenicsx_mpm.search import face_table
+    from fenicsx_mpm.step_assembly import MAX_VOID_PARENTS, enclosed_voids
+
+    comm = MPI.COMM_WORLD
+    msh = _box((6, 6, 6), (1.0, 1.0, 1.0))
+    keys, vertices, centres = _global_faces(msh)
+    # The cells to empty, chosen on the global mesh (the same on every rank).
+    interior = np.all((centres > 0.17) & (centres < 0.66), axis=1)
+
+    def nearest(point, among):
+        d = np.linalg.norm(centres - point, axis=1)
+        d[~among] = np.inf
+        return int(np.argmin(d))
+
+    graph = _brute_force_voids(vertices, np.ones(len(keys), dtype=bool), len(keys))
+    assert len(graph) == len(keys)  # the premise: a connected mesh
+    one = nearest([0.2, 0.2, 0.3], interior)
+    two = [nearest([0.6, 0.2, 0.3], interior)]
+    shared = [
+        c for c in range(len(keys)) if np.intersect1d(vertices[c], vertices[two[0]]).size == 3
+    ]
+    two.append(min(c for c in shared if interior[c]))
+    five = [nearest([0.25, 0.6, 0.4], interior)]
+    while len(five) < 5:
+        grow = [c for c in range(len(keys)) if c not in five and interior[c]]
+        grow = [
+            c for c in grow if any(np.intersect1d(vertices[c], vertices[f]).size == 3 for f in five)
+        ]
+        five.append(min(grow))
+    top = centres[:, 2] > 5.0 / 6.0
+    empty = top.copy()
+    empty[[one, *two, *five]] = True
+    expected = _brute_force_voids(vertices, empty, MAX_VOID_PARENTS)
+    assert expected == {one, *two}  # the premise: the groups are apart, as intended
+
+    p = create_particles(msh, "child-centroid")
+    original = msh.topology.original_cell_index[p.cell]
+    p = p.take(np.flatnonzero(~np.isin(original, keys[empty])))
+    occupied = np.unique(p.cell).astype(np.int32)
+    voids, sources = enclosed_voids(msh, occupied, *face_table(msh))
+    found = np.concatenate(comm.allgather(msh.topology.original_cell_index[voids]))
+    got = set(np.searchsorted(keys, found).tolist())
+    if comm.size == 1:
+        assert got == expected
+    assert got <= expected and got, (got, expected)
+    # Every void's state comes from parents that hold particles.
+    assert np.all(np.isin(sources[sources >= 0], occupied))
+    assert np.all((sources >= 0).any(axis=1))
+
+
+@pytest.mark.parametrize("formulation", ["F", "Fbar"])
+def test_an_enclosed_void_is_filled_so_a_homogeneous_stretch_stays_exact(formulation):
+    """One interior parent without particles in a stretched box (ν = 0, elastic).
+
+    With filled integration the void is integrated with its neighbours' state, so the
+    reaction is the homogeneous one, E ln λ over the current area, to 1e-9. The premise:
+    standard integration, which leaves the void out, is off by more than 1e-4.
+    """
+    comm = MPI.COMM_WORLD
+    edge, du = 2.0, 0.2
+    msh = dolfinx.mesh.create_box(
+        comm, [[0.0] * 3, [edge] * 3], [4] * 3, dolfinx.mesh.CellType.tetrahedron
+    )
+    keys, _, centres = _global_faces(msh)
+    void = keys[np.argmin(np.linalg.norm(centres - 0.75, axis=1))]
+    fdim = msh.topology.dim - 1
+
+    def facets(axis, value):
+        return dolfinx.mesh.locate_entities_boundary(
+            msh, fdim, lambda x: np.isclose(x[axis], value)
+        )
+
+    errors = {}
+    for integration in ("filled", "particles"):
+        p = create_particles(msh, "child-centroid")
+        p = p.take(np.flatnonzero(msh.topology.original_cell_index[p.cell] != void))
+        material = HenckyVonMises(E=1e3, nu=0.0, rho_y=1e3)
+        prob = MPMProblem(
+            msh, p, material, formulation=formulation, mesh_motion="follow",
+            integration=integration, petsc_options_prefix=f"void_{formulation}_{integration}_",
+        )  # fmt: skip
+        V = prob.V
+        prob.set_bcs(
+            [
+                fixed(V, facets(0, 0.0), components=[0], name="x0"),
+                fixed(V, facets(1, 0.0), components=[1], name="y0"),
+                fixed(V, facets(2, 0.0), components=[2], name="z0"),
+                prescribed_displacement(
+                    V, facets(1, edge), [0.0, du, 0.0], components=[1], name="top"
+                ),
+            ]
+        )
+        result = prob.solve_step()
+        lam = 1.0 + du / edge
+        exact = 1e3 * np.log(lam) / lam * edge**2  # τ / J on the area edge² (ν = 0: J = λ)
+        errors[integration] = abs(result.reactions["top"][1] / exact - 1.0)
+    assert errors["filled"] < 1e-9, errors
+    assert errors["particles"] > 1e-4, errors
