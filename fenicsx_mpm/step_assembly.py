@@ -48,7 +48,7 @@ __all__ = [
 
 _ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
 
-MAX_VOID_PARENTS = 4
+MAX_VOID_PARENTS = 8
 """The largest group of empty parents, enclosed by the material, taken as a void that
 filled and mixed integration fill (:func:`enclosed_voids`)."""
 

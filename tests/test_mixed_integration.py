@@ -324,7 +324,8 @@ def test_enclosed_voids_are_the_small_groups_of_empty_parents_inside_the_materia
     """Against a brute-force face graph of the whole mesh.
 
     Emptied in a 6³ box (1296 parents) with particles: one interior parent (a void), two
-    face neighbours (a void), five connected parents (too many), and the top layer (a
+    face neighbours (a void), ``MAX_VOID_PARENTS + 1`` connected ones (too many), and the
+    top layer (a
     free surface, not a void). Serially the voids are exactly the first three parents;
     on several ranks a group split between ranks or without a neighbour on its owner is
     left unfilled, so they are a subset, never a parent at the surface.
@@ -351,16 +352,16 @@ def test_enclosed_voids_are_the_small_groups_of_empty_parents_inside_the_materia
         c for c in range(len(keys)) if np.intersect1d(vertices[c], vertices[two[0]]).size == 3
     ]
     two.append(min(c for c in shared if interior[c]))
-    five = [nearest([0.25, 0.6, 0.4], interior)]
-    while len(five) < 5:
-        grow = [c for c in range(len(keys)) if c not in five and interior[c]]
+    many = [nearest([0.25, 0.6, 0.4], interior)]
+    while len(many) <= MAX_VOID_PARENTS:  # one more than a void may have
+        grow = [c for c in range(len(keys)) if c not in many and interior[c]]
         grow = [
-            c for c in grow if any(np.intersect1d(vertices[c], vertices[f]).size == 3 for f in five)
+            c for c in grow if any(np.intersect1d(vertices[c], vertices[f]).size == 3 for f in many)
         ]
-        five.append(min(grow))
+        many.append(min(grow))
     top = centres[:, 2] > 5.0 / 6.0
     empty = top.copy()
-    empty[[one, *two, *five]] = True
+    empty[[one, *two, *many]] = True
     expected = _brute_force_voids(vertices, empty, MAX_VOID_PARENTS)
     assert expected == {one, *two}  # the premise: the groups are apart, as intended
 
