@@ -325,8 +325,7 @@ def test_enclosed_voids_are_the_small_groups_of_empty_parents_inside_the_materia
 
     Emptied in a 6³ box (1296 parents) with particles: one interior parent (a void), two
     face neighbours (a void), ``MAX_VOID_PARENTS + 1`` connected ones (too many), and the
-    top layer (a
-    free surface, not a void). Serially the voids are exactly the first three parents;
+    top layer (a free surface, not a void). Serially the voids are exactly the first three parents;
     on several ranks a group split between ranks or without a neighbour on its owner is
     left unfilled, so they are a subset, never a parent at the surface.
     """
