@@ -47,7 +47,7 @@ from fenicsx_mpm.particle_update import (
 )
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.search import create_search, face_table
-from fenicsx_mpm.step_assembly import StepFailure, StepSystem
+from fenicsx_mpm.step_assembly import StepFailure, StepSystem, wall_faces
 from fenicsx_mpm.subdivision import check_parent_mesh
 from fenicsx_mpm.timing import Timings
 from fenicsx_mpm.validation import (
@@ -288,6 +288,7 @@ class MPMProblem:
         self.integration = integration
         # Filled and mixed integration also integrate the voids the material encloses.
         self._faces = None if integration == "particles" else face_table(msh)
+        self._walls = self._material_parents = None
         self.timings = Timings()
         self._last_grid_rotation: np.ndarray | None = None  # the grid's turn in the last step
         self.on_lost = on_lost
@@ -331,6 +332,9 @@ class MPMProblem:
             search = create_search(msh)
         self.search = search
         self.particles = particles
+        if self._faces is not None:  # the parents the material filled at the start
+            self._material_parents = np.zeros(msh.topology.index_map(3).size_local, bool)
+            self._material_parents[particles.cell] = True
 
     # ------------------------------------------------------------------ set-up helpers
     def _validated(self, particles: ParticleSet) -> ParticleSet:
@@ -428,6 +432,8 @@ class MPMProblem:
         self._bc_dofs = (
             np.concatenate([bc.dofs for bc in self.bcs]) if self.bcs else np.zeros(0, np.int64)
         )
+        if self._faces is not None:
+            self._walls = wall_faces(self.V, self._faces[1], self._bc_dofs)
 
     def set_loads(self, loads: Sequence[SurfaceLoad]) -> None:
         """Replace the surface loads (each keeps the load it has applied so far).
@@ -646,7 +652,9 @@ class MPMProblem:
                 timings=self.timings,
                 integration=self.integration,
                 surface_force=assemble_loads(self.loads, self.V, self._X_nodes, x_nodes, fraction),
-                faces=self._faces,
+                faces=None
+                if self._faces is None
+                else (self._faces[0], self._walls, self._material_parents),
             )
 
     def _attempt(self, fraction: float, attempts: list, out: dict, *, extrapolate: bool):

@@ -38,19 +38,19 @@ from fenicsx_mpm.timing import Timings
 
 __all__ = [
     "FILL_FRACTION",
-    "MAX_VOID_PARENTS",
+    "VOID_SOURCES",
     "ChildSums",
     "StepFailure",
     "StepSystem",
     "enclosed_voids",
     "filled_parents",
+    "wall_faces",
 ]
 
 _ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
 
-MAX_VOID_PARENTS = 8
-"""The largest group of empty parents, enclosed by the material, taken as a void that
-filled and mixed integration fill (:func:`enclosed_voids`)."""
+VOID_SOURCES = 16
+"""Most parents whose particles give a void's state (:func:`enclosed_voids`)."""
 
 FILL_FRACTION = 0.9
 """Mixed integration: a parent counts as filled when its particles' current volumes add up
@@ -118,9 +118,9 @@ class StepSystem:
             :func:`_integration_points`) or ``"mixed"`` (filled where the material fills
             the parent, see :func:`filled_parents`).
         surface_force: Nodal forces of surface loads on the local DOFs, or ``None``.
-        faces: :func:`~fenicsx_mpm.search.face_table` of the mesh: with filled or mixed
-            integration an empty parent enclosed by the material is then integrated too
-            (:func:`enclosed_voids`); ``None``: never.
+        faces: The neighbour table, its walls and the parents that held material at the
+            start (:func:`enclosed_voids`): with filled or mixed integration the voids the
+            material encloses are then integrated too; ``None``: never.
 
     Attributes:
         cells: Active parents (holding particles, or enclosed voids), sorted.
@@ -150,7 +150,7 @@ class StepSystem:
         timings: Timings,
         integration: str = "particles",
         surface_force: np.ndarray | None = None,
-        faces: tuple[np.ndarray, np.ndarray] | None = None,
+        faces: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ):
         self.forms, self.particles, self.materials = forms, particles, materials
         self.msh, self.V = forms.V.mesh, forms.V
@@ -161,7 +161,7 @@ class StepSystem:
         self.num_owned = imap.size_local * 3
         p = particles
         occupied = np.unique(p.cell).astype(np.int32)
-        sources = np.empty((0, 4 * MAX_VOID_PARENTS), dtype=np.int32)
+        sources = np.empty((0, VOID_SOURCES), dtype=np.int32)
         self.voids = sources[:, 0]
         if integration != "particles" and faces is not None:
             self.voids, sources = enclosed_voids(self.msh, occupied, *faces)
@@ -644,32 +644,39 @@ def _integration_points(
 
 
 def enclosed_voids(
-    msh: dolfinx.mesh.Mesh, occupied: np.ndarray, neighbours: np.ndarray, exterior: np.ndarray
+    msh: dolfinx.mesh.Mesh,
+    occupied: np.ndarray,
+    neighbours: np.ndarray,
+    walls: np.ndarray,
+    material: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The empty parents the material encloses: holes that streaming particles leave.
 
-    With 8 particles per parent, parents inside the material can be left without any once
-    particles stream through the mesh (ahead of a T-bar where the flow divides, behind it
-    where it closes). Unintegrated, they are a void in the body: their own nodes have no
-    stiffness, the increment there is arbitrary, and when particles enter again Newton
-    starts from that increment and stalls. A void is a face-connected group of at most
-    :data:`MAX_VOID_PARENTS` owned parents without particles whose every outer face borders
-    a parent that holds particles (on any rank) or lies on the domain boundary, with at
-    least one such parent owned here (their particles give the void's state). A free
-    surface borders a region of empty parents larger than that, so it is never taken.
+    With 8 particles per parent, parents inside the material are left without any once
+    particles stream through the mesh (ahead of a T-bar where the flow divides, in its wake
+    where it closes again at its rear). Unintegrated, they are a void in the body: their
+    own nodes have no stiffness, the increment there is arbitrary, and when particles enter
+    again Newton starts from that increment and stalls. A void is a face-connected group of
+    owned parents that held material at the start and hold no particles now, whose every
+    outer face borders a parent holding particles (on any rank) or a wall (a face of the
+    domain boundary where a displacement condition holds), with at least one parent
+    holding particles around it owned here (its particles give the void's state). A group
+    that reaches a free surface borders parents that are empty (the air) or a boundary
+    without a condition, so it is never taken.
 
     Collective.
 
     Args:
         msh: The mesh.
         occupied: Owned parents holding particles, sorted.
-        neighbours: The neighbour table and its exterior mask
-        exterior: of :func:`~fenicsx_mpm.search.face_table`.
+        neighbours: The neighbour table of :func:`~fenicsx_mpm.search.face_table`.
+        walls: Which faces of that table are walls, ``shape=(num_cells, 4)``.
+        material: Which owned parents held material at the start, ``shape=(num_owned,)``.
 
     Returns:
-        The voids (owned parents, sorted) and, for each, the owned parents holding particles
-        around its group (local cell indices, padded with ``-1``),
-        ``shape=(k, 4 * MAX_VOID_PARENTS)``.
+        The voids (owned parents, sorted) and, for each, parents holding particles around
+        it (local cell indices, padded with ``-1``), ``shape=(k, VOID_SOURCES)``: its own
+        face neighbours, or those of its group if it has none.
     """
     imap = msh.topology.index_map(3)
     num_owned = imap.size_local
@@ -678,40 +685,63 @@ def enclosed_voids(
     flag.array[occupied] = 1
     flag.scatter_forward()  # the ghosts learn whether their owners hold particles
     full = flag.array == 1
-    empty = np.flatnonzero(~full[:num_owned]).astype(np.int32)
-    width = 4 * MAX_VOID_PARENTS
+    empty = np.flatnonzero(~full[:num_owned] & material).astype(np.int32)
     if empty.size == 0:
-        return empty, np.empty((0, width), dtype=np.int32)
+        return empty, np.empty((0, VOID_SOURCES), dtype=np.int32)
     around = neighbours[empty]
     inside = around >= 0
     nb = np.maximum(around, 0)
     held = inside & full[nb]
-    # Label the face-connected groups of owned empty parents (smallest member's position).
+    # Label the face-connected groups of candidates (the smallest member's position).
     position = np.full(full.size, -1, dtype=np.int64)
     position[empty] = np.arange(empty.size)
     linked = np.where(inside & (around < num_owned), position[nb], -1)
     label = np.arange(empty.size)
-    while True:  # as many passes as the widest group of empty parents is wide
+    while True:  # as many passes as the widest group is wide
         joined = np.where(linked >= 0, label[np.maximum(linked, 0)], empty.size).min(axis=1)
         new = np.minimum(label, joined)
         if np.array_equal(new, label):
             break
         label = new
-    size = np.bincount(label, minlength=empty.size)
-    # A face is closed when it borders the material, the domain boundary or its own group.
-    closed = held | (~inside & exterior[empty]) | (linked >= 0)
+    closed = held | (~inside & walls[empty]) | (linked >= 0)
     source = held & (around < num_owned)
     open_faces = np.bincount(label, weights=(~closed).sum(axis=1), minlength=empty.size)
     sources = np.bincount(label, weights=source.sum(axis=1), minlength=empty.size)
-    keep = (size[label] <= MAX_VOID_PARENTS) & (open_faces[label] == 0) & (sources[label] > 0)
+    keep = (open_faces[label] == 0) & (sources[label] > 0)
     voids = empty[keep]
-    out = np.full((voids.size, width), -1, dtype=np.int32)
+    out = np.full((voids.size, VOID_SOURCES), -1, dtype=np.int32)
+    own = np.where(source[keep], around[keep], -1)
+    out[:, :4] = own
     flat_label = np.repeat(label, 4)
     flat_source = np.where(source, around, -1).ravel()
-    for row, group in enumerate(label[keep]):  # a handful of voids per step
-        found = flat_source[(flat_label == group) & (flat_source >= 0)]
-        out[row, : found.size] = found
+    for row in np.flatnonzero((own < 0).all(axis=1)):  # inside a group: the group's
+        found = flat_source[(flat_label == label[keep][row]) & (flat_source >= 0)]
+        out[row, : min(found.size, VOID_SOURCES)] = found[:VOID_SOURCES]
     return voids, out
+
+
+def wall_faces(V: dolfinx.fem.FunctionSpace, exterior: np.ndarray, constrained: np.ndarray):
+    """Which faces of the neighbour table are walls (boundary faces held by a condition).
+
+    A wall is a face on the domain boundary whose three vertices all carry a displacement
+    condition (in any component): a container wall, a structure's surface, a roller
+    plane, as opposed to a free surface.
+
+    Args:
+        V: The P1-iso-P2 space (its first 4 nodes of a cell are the vertices, in the
+            table's order).
+        exterior: The exterior mask of :func:`~fenicsx_mpm.search.face_table`.
+        constrained: Local DOFs (owned and ghost) of the displacement conditions.
+
+    Returns:
+        ``shape=exterior.shape``.
+    """
+    fixed_node = np.zeros(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts, bool)
+    fixed_node[np.asarray(constrained, dtype=np.int64) // 3] = True
+    vertex = fixed_node[V.dofmap.list[: exterior.shape[0], :4]]
+    # Face j is opposite vertex j: it is fixed when the other three are.
+    others = vertex.sum(axis=1, keepdims=True) - vertex
+    return exterior & (others == 3)
 
 
 def _set_quadrature(f: dolfinx.fem.Function, cells: np.ndarray, values: np.ndarray) -> None:

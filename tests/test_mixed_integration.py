@@ -286,89 +286,111 @@ def _global_faces(msh):
     return keys, rows[:, :4].astype(np.int64), rows[:, 4:]
 
 
-def _brute_force_voids(vertices, empty, limit):
-    """The cells of every face-connected group of at most ``limit`` empty cells.
-
-    In a box filled with particles but for the groups and a top layer, the top layer's
-    group is far larger than ``limit``, so each group kept borders only cells with
-    particles or the boundary.
-    """
+def _brute_force_voids(vertices, on_wall, empty, material):
+    """Every empty cell that held material and whose face-connected group of such cells
+    has only outer faces bordering a cell with particles or a wall (``on_wall(face)``)."""
     faces = {}
     for c, v in enumerate(vertices):
         for k in range(4):
             faces.setdefault(tuple(np.delete(v, k)), []).append(c)
-    neighbours = [[] for _ in vertices]
-    for cells in faces.values():
-        if len(cells) == 2:
-            a, b = cells
-            neighbours[a].append(b)
-            neighbours[b].append(a)
+    outer = [[] for _ in vertices]  # per cell: the neighbour across each face, or the face
+    for face, cells in faces.items():
+        for c in cells:
+            outer[c].append(sum(cells) - c if len(cells) == 2 else face)
+    candidate = empty & material
     seen, voids = set(), set()
-    for start in np.flatnonzero(empty):
+    for start in np.flatnonzero(candidate):
         if start in seen:
             continue
-        group, todo = {start}, [start]
-        while todo:  # the group's empty cells, face by face
-            c = todo.pop()
-            for n in neighbours[c]:
-                if empty[n] and n not in group:
-                    group.add(n)
-                    todo.append(n)
+        group, todo, closed = {start}, [start], True
+        while todo:  # the group, face by face
+            for n in outer[todo.pop()]:
+                if isinstance(n, tuple):
+                    closed &= on_wall(n)
+                elif candidate[n]:
+                    if n not in group:
+                        group.add(n)
+                        todo.append(n)
+                else:
+                    closed &= not empty[n]
         seen |= group
-        if len(group) <= limit:
+        if closed:
             voids |= group
     return voids
 
 
-def test_enclosed_voids_are_the_small_groups_of_empty_parents_inside_the_material():
+def test_enclosed_voids_are_the_groups_of_empty_parents_inside_the_material():
     """Against a brute-force face graph of the whole mesh.
 
-    Emptied in a 6³ box (1296 parents) with particles: one interior parent (a void), two
-    face neighbours (a void), ``MAX_VOID_PARENTS + 1`` connected ones (too many), and the
-    top layer (a free surface, not a void). Serially the voids are exactly the first three parents;
-    on several ranks a group split between ranks or without a neighbour on its owner is
-    left unfilled, so they are a subset, never a parent at the surface.
+    A 6³ box (1296 parents) with walls (displacement conditions) on all sides but the
+    top. Emptied: one interior parent (a void), two face neighbours (a void), a group of
+    nine (a void: size does not matter), two parents that held no material at the start
+    (not a void: a cavity of the model, not a hole left by streaming), and the top layer
+    (a free surface: its group reaches the top, not a wall). Serially the voids are
+    exactly the first twelve parents; on several ranks a group split between ranks or
+    without a neighbour on its owner is left unfilled, so they are a subset.
     """
     from fenicsx_mpm.search import face_table
-    from fenicsx_mpm.step_assembly import MAX_VOID_PARENTS, enclosed_voids
+    from fenicsx_mpm.step_assembly import enclosed_voids, wall_faces
 
     comm = MPI.COMM_WORLD
     msh = _box((6, 6, 6), (1.0, 1.0, 1.0))
     keys, vertices, centres = _global_faces(msh)
-    # The cells to empty, chosen on the global mesh (the same on every rank).
     interior = np.all((centres > 0.17) & (centres < 0.66), axis=1)
 
-    def nearest(point, among):
+    def nearest(point):
         d = np.linalg.norm(centres - point, axis=1)
-        d[~among] = np.inf
+        d[~interior] = np.inf
         return int(np.argmin(d))
 
-    graph = _brute_force_voids(vertices, np.ones(len(keys), dtype=bool), len(keys))
-    assert len(graph) == len(keys)  # the premise: a connected mesh
-    one = nearest([0.2, 0.2, 0.3], interior)
-    two = [nearest([0.6, 0.2, 0.3], interior)]
-    shared = [
-        c for c in range(len(keys)) if np.intersect1d(vertices[c], vertices[two[0]]).size == 3
-    ]
-    two.append(min(c for c in shared if interior[c]))
-    many = [nearest([0.25, 0.6, 0.4], interior)]
-    while len(many) <= MAX_VOID_PARENTS:  # one more than a void may have
-        grow = [c for c in range(len(keys)) if c not in many and interior[c]]
-        grow = [
-            c for c in grow if any(np.intersect1d(vertices[c], vertices[f]).size == 3 for f in many)
-        ]
-        many.append(min(grow))
+    def group(start, size):
+        cells = [nearest(start)]
+        while len(cells) < size:
+            grow = [c for c in np.flatnonzero(interior) if c not in cells]
+            grow = [
+                c
+                for c in grow
+                if any(np.intersect1d(vertices[c], vertices[f]).size == 3 for f in cells)
+            ]
+            cells.append(min(grow))
+        return cells
+
+    one, two, nine = (
+        group([0.2, 0.2, 0.3], 1),
+        group([0.6, 0.2, 0.3], 2),
+        group([0.25, 0.6, 0.4], 9),
+    )
+    cavity = group([0.6, 0.6, 0.25], 2)
     top = centres[:, 2] > 5.0 / 6.0
-    empty = top.copy()
-    empty[[one, *two, *many]] = True
-    expected = _brute_force_voids(vertices, empty, MAX_VOID_PARENTS)
-    assert expected == {one, *two}  # the premise: the groups are apart, as intended
+    empty, material = top.copy(), np.ones(len(keys), dtype=bool)
+    empty[[*one, *two, *nine, *cavity]] = True
+    material[cavity] = False
+
+    # Walls: every boundary plane but z = 1, by the vertices' coordinates.
+    X = np.zeros((vertices.max() + 1, 3))
+    gx = msh.geometry.x[: msh.geometry.index_map().size_local]
+    gid = msh.geometry.input_global_indices[: msh.geometry.index_map().size_local]
+    for g, x in zip(comm.allgather(gid), comm.allgather(gx), strict=True):
+        X[g] = x
+    held = (np.isclose(X[:, :2], 0.0) | np.isclose(X[:, :2], 1.0)).any(axis=1) | np.isclose(
+        X[:, 2], 0.0
+    )
+    expected = _brute_force_voids(vertices, lambda f: bool(held[list(f)].all()), empty, material)
+    assert expected == {*one, *two, *nine}  # the premise: the groups are apart, as intended
 
     p = create_particles(msh, "child-centroid")
     original = msh.topology.original_cell_index[p.cell]
+    was_material = ~np.isin(
+        msh.topology.original_cell_index[: msh.topology.index_map(3).size_local], keys[~material]
+    )
     p = p.take(np.flatnonzero(~np.isin(original, keys[empty])))
+    V = dolfinx.fem.functionspace(msh, iso_element())
+    sides = dolfinx.mesh.locate_entities_boundary(msh, 2, lambda x: ~np.isclose(x[2], 1.0))
+    bc = fixed(V, sides, name="walls")
+    neighbours, exterior = face_table(msh)
+    walls = wall_faces(V, exterior, bc.dofs)
     occupied = np.unique(p.cell).astype(np.int32)
-    voids, sources = enclosed_voids(msh, occupied, *face_table(msh))
+    voids, sources = enclosed_voids(msh, occupied, neighbours, walls, was_material)
     found = np.concatenate(comm.allgather(msh.topology.original_cell_index[voids]))
     got = set(np.searchsorted(keys, found).tolist())
     if comm.size == 1:
@@ -381,7 +403,7 @@ def test_enclosed_voids_are_the_small_groups_of_empty_parents_inside_the_materia
 
 @pytest.mark.parametrize("formulation", ["F", "Fbar"])
 def test_an_enclosed_void_is_filled_so_a_homogeneous_stretch_stays_exact(formulation):
-    """One interior parent without particles in a stretched box (ν = 0, elastic).
+    """One interior parent emptied of its particles in a stretched box (ν = 0, elastic).
 
     With filled integration the void is integrated with its neighbours' state, so the
     reaction is the homogeneous one, E ln λ over the current area, to 1e-9. The premise:
@@ -404,12 +426,13 @@ def test_an_enclosed_void_is_filled_so_a_homogeneous_stretch_stays_exact(formula
     errors = {}
     for integration in ("filled", "particles"):
         p = create_particles(msh, "child-centroid")
-        p = p.take(np.flatnonzero(msh.topology.original_cell_index[p.cell] != void))
         material = HenckyVonMises(E=1e3, nu=0.0, rho_y=1e3)
         prob = MPMProblem(
             msh, p, material, formulation=formulation, mesh_motion="follow",
             integration=integration, petsc_options_prefix=f"void_{formulation}_{integration}_",
         )  # fmt: skip
+        # Emptied after the start, as particles streaming away leave a parent.
+        prob.particles = p.take(np.flatnonzero(msh.topology.original_cell_index[p.cell] != void))
         V = prob.V
         prob.set_bcs(
             [
