@@ -38,19 +38,17 @@ from fenicsx_mpm.timing import Timings
 
 __all__ = [
     "FILL_FRACTION",
-    "VOID_SOURCES",
     "ChildSums",
     "StepFailure",
     "StepSystem",
     "enclosed_voids",
     "filled_parents",
+    "parent_sums",
+    "void_states",
     "wall_faces",
 ]
 
 _ISO = basix.create_element(basix.ElementFamily.iso, basix.CellType.tetrahedron, 1)
-
-VOID_SOURCES = 16
-"""Most parents whose particles give a void's state (:func:`enclosed_voids`)."""
 
 FILL_FRACTION = 0.9
 """Mixed integration: a parent counts as filled when its particles' current volumes add up
@@ -161,10 +159,13 @@ class StepSystem:
         self.num_owned = imap.size_local * 3
         p = particles
         occupied = np.unique(p.cell).astype(np.int32)
-        sources = np.empty((0, VOID_SOURCES), dtype=np.int32)
-        self.voids = sources[:, 0]
-        if integration != "particles" and faces is not None:
-            self.voids, sources = enclosed_voids(self.msh, occupied, *faces)
+        self.voids = np.empty(0, dtype=np.int32)
+        voids = None
+        if integration != "particles" and faces is not None:  # collective
+            self.voids = enclosed_voids(self.msh, occupied, *faces)
+            sums, material, found = void_states(self.msh, p, self.voids, faces[0])
+            self.voids = self.voids[found]
+            voids = [sums[found], material[found]]
         self.cells = np.union1d(occupied, self.voids).astype(np.int32)
         nslots = self.cells.size * 8
         slot = np.searchsorted(self.cells, p.cell) * 8 + p.child
@@ -189,10 +190,9 @@ class StepSystem:
         fill[void_at] = True
         self.filled = fill
         self._fill_slot = np.repeat(fill, 8)
-        # Each void's neighbours holding particles, as positions in ``cells`` (-1: none).
-        known = (sources >= 0) & np.isin(sources, occupied)
-        at = np.where(known, np.searchsorted(self.cells, np.where(known, sources, 0)), -1)
-        points = _integration_points(p, slot, held, volume, self._fill_slot, (void_at, at))
+        if voids is not None:
+            voids = (void_at, *voids)
+        points = _integration_points(p, slot, held, volume, self._fill_slot, voids)
         self.num_particles = len(p)
         self.num_virtual = points["slot"].size - len(p)
         self.sums = ChildSums(points["slot"], nslots)
@@ -574,7 +574,7 @@ def _integration_points(
     held: np.ndarray,
     volume: np.ndarray,
     fill: np.ndarray,
-    voids: tuple[np.ndarray, np.ndarray] | None = None,
+    voids: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """The points the children are integrated at: the particles, and in filled parents more.
 
@@ -597,8 +597,8 @@ def _integration_points(
         held: Particle volume each active child holds, ``shape=(num_slots,)``.
         volume: Each active child's volume at the start of the step.
         fill: Whether each active child's parent is filled, ``shape=(num_slots,)``.
-        voids: The positions of the voids among the active parents, and of the parents
-            holding particles around each (``shape=(k, m)``, ``-1``: none), or ``None``.
+        voids: The positions of the voids among the active parents, their sums and
+            their material (:func:`void_states`), or ``None``.
 
     Returns:
         ``slot``, ``be``, ``eps_p``, ``volume0`` and ``material`` of the points, the
@@ -612,7 +612,7 @@ def _integration_points(
         "material": p.material,
         "strength": p.strength,
     }
-    if len(p) == 0 or not np.any(fill):
+    if not np.any(fill):
         return points
     nparents = held.size // 8
     scale = np.divide(volume, held, out=np.ones_like(held), where=fill & (held > 0))
@@ -620,17 +620,12 @@ def _integration_points(
     # An empty child of a filled parent was emptied (or belongs to a void).
     empty = np.flatnonzero((held == 0) & fill)
     of = empty // 8  # the parent of each emptied child
-    # Volume-weighted sums over each parent's particles: V, V₀, V bᵉ, V ε_p, V strength.
-    weights = [p.volume, p.volume0, *(p.volume * p.be.reshape(-1, 9).T), p.volume * p.eps_p]
-    weights.append(p.volume * p.strength)
-    sums = np.stack([np.bincount(parent, w, minlength=nparents) for w in weights], axis=1)
-    first = np.full(nparents, -1, dtype=np.int64)
-    first[parent[::-1]] = np.arange(len(p))[::-1]  # a particle of each parent (its material)
+    sums = parent_sums(p, parent, nparents)
+    material = np.zeros(nparents, dtype=p.material.dtype)
+    material[parent[::-1]] = p.material[::-1]  # of a particle of each parent
     if voids is not None and voids[0].size:
-        at, around = voids
-        sums[at] = np.where((around >= 0)[:, :, None], sums[np.maximum(around, 0)], 0.0).sum(1)
-        source = np.where(around >= 0, first[np.maximum(around, 0)], -1)
-        first[at] = source.max(axis=1)  # a particle of a neighbour: the void's material
+        at, void_sums, void_material = voids
+        sums[at], material[at] = void_sums, void_material
     v, v0, be, eps_p, strength = sums[:, 0], sums[:, 1], sums[:, 2:11], sums[:, 11], sums[:, 12]
     return {
         "slot": np.concatenate([slot, empty]),
@@ -638,9 +633,19 @@ def _integration_points(
         "eps_p": np.concatenate([p.eps_p, eps_p[of] / v[of]]),
         # V₀ such that V₀ J = the child's volume, J the parent's mean J = Σ V / Σ V₀.
         "volume0": np.concatenate([p.volume0 * scale[slot], volume[empty] * v0[of] / v[of]]),
-        "material": np.concatenate([p.material, p.material[first[of]]]),
+        "material": np.concatenate([p.material, material[of]]),
         "strength": np.concatenate([p.strength, strength[of] / v[of]]),
     }
+
+
+def parent_sums(p: ParticleSet, parent: np.ndarray, n: int) -> np.ndarray:
+    """Volume-weighted sums over each parent's particles, ``shape=(n, 13)``.
+
+    Columns: V, V₀, V bᵉ (9, row-major), V ε_p, V strength.
+    """
+    weights = [p.volume, p.volume0, *(p.volume * p.be.reshape(-1, 9).T), p.volume * p.eps_p]
+    weights.append(p.volume * p.strength)
+    return np.stack([np.bincount(parent, w, minlength=n) for w in weights], axis=1)
 
 
 def enclosed_voids(
@@ -649,7 +654,7 @@ def enclosed_voids(
     neighbours: np.ndarray,
     walls: np.ndarray,
     material: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> np.ndarray:
     """The empty parents the material encloses: holes that streaming particles leave.
 
     With 8 particles per parent, parents inside the material are left without any once
@@ -657,67 +662,104 @@ def enclosed_voids(
     where it closes again at its rear). Unintegrated, they are a void in the body: their
     own nodes have no stiffness, the increment there is arbitrary, and when particles enter
     again Newton starts from that increment and stalls. A void is a face-connected group of
-    owned parents that held material at the start and hold no particles now, whose every
-    outer face borders a parent holding particles (on any rank) or a wall (a face of the
-    domain boundary where a displacement condition holds), with at least one parent
-    holding particles around it owned here (its particles give the void's state). A group
-    that reaches a free surface borders parents that are empty (the air) or a boundary
+    parents (on any ranks) that held material at the start and hold no particles now,
+    whose every outer face borders a parent holding particles or a wall (a face of the
+    domain boundary where a displacement condition holds). A group that reaches a free
+    surface borders empty parents that never held material (the air) or a boundary
     without a condition, so it is never taken.
 
-    Collective.
+    Collective: a group's openness is passed from parent to parent, across the ranks'
+    ghost cells, until nothing changes (as many passes as a group is wide).
 
     Args:
-        msh: The mesh.
+        msh: The mesh (its cells ghosted across the ranks' shared facets).
         occupied: Owned parents holding particles, sorted.
         neighbours: The neighbour table of :func:`~fenicsx_mpm.search.face_table`.
         walls: Which faces of that table are walls, ``shape=(num_cells, 4)``.
         material: Which owned parents held material at the start, ``shape=(num_owned,)``.
 
     Returns:
-        The voids (owned parents, sorted) and, for each, parents holding particles around
-        it (local cell indices, padded with ``-1``), ``shape=(k, VOID_SOURCES)``: its own
-        face neighbours, or those of its group if it has none.
+        The voids (owned parents), sorted.
     """
     imap = msh.topology.index_map(3)
     num_owned = imap.size_local
-    flag = dolfinx.la.vector(imap, 1, dtype=np.int32)
-    flag.array[:] = 0
-    flag.array[occupied] = 1
-    flag.scatter_forward()  # the ghosts learn whether their owners hold particles
-    full = flag.array == 1
-    empty = np.flatnonzero(~full[:num_owned] & material).astype(np.int32)
-    if empty.size == 0:
-        return empty, np.empty((0, VOID_SOURCES), dtype=np.int32)
-    around = neighbours[empty]
+    comm = msh.comm
+
+    def shared(values: np.ndarray) -> np.ndarray:
+        """Owned values with their ghosts' copies from the owners (float64 per cell)."""
+        vec = dolfinx.la.vector(imap, 1)
+        vec.array[:num_owned] = values
+        vec.scatter_forward()
+        return vec.array.copy()
+
+    state = np.zeros(num_owned)  # 1: holds particles, 2: an empty parent that held material
+    state[material] = 2.0
+    state[occupied] = 1.0
+    state = shared(state)
+    candidate = np.flatnonzero(state[:num_owned] == 2.0)
+    if not comm.allreduce(candidate.size, op=MPI.SUM):
+        return candidate.astype(np.int32)
+    around = neighbours[candidate]
     inside = around >= 0
+    nb_state = np.where(inside, state[np.maximum(around, 0)], 0.0)
+    linked = nb_state == 2.0
+    closed = (nb_state == 1.0) | linked | (~inside & walls[candidate])
+    opened = np.zeros(state.size)
+    opened[candidate] = (~closed).any(axis=1)
     nb = np.maximum(around, 0)
-    held = inside & full[nb]
-    # Label the face-connected groups of candidates (the smallest member's position).
-    position = np.full(full.size, -1, dtype=np.int64)
-    position[empty] = np.arange(empty.size)
-    linked = np.where(inside & (around < num_owned), position[nb], -1)
-    label = np.arange(empty.size)
-    while True:  # as many passes as the widest group is wide
-        joined = np.where(linked >= 0, label[np.maximum(linked, 0)], empty.size).min(axis=1)
-        new = np.minimum(label, joined)
-        if np.array_equal(new, label):
+    while True:  # an open face opens the whole group, through the ranks' ghosts
+        new = np.maximum(opened[candidate], np.where(linked, opened[nb], 0.0).max(axis=1))
+        changed = bool(np.any(new != opened[candidate]))
+        if not comm.allreduce(changed, op=MPI.LOR):
             break
-        label = new
-    closed = held | (~inside & walls[empty]) | (linked >= 0)
-    source = held & (around < num_owned)
-    open_faces = np.bincount(label, weights=(~closed).sum(axis=1), minlength=empty.size)
-    sources = np.bincount(label, weights=source.sum(axis=1), minlength=empty.size)
-    keep = (open_faces[label] == 0) & (sources[label] > 0)
-    voids = empty[keep]
-    out = np.full((voids.size, VOID_SOURCES), -1, dtype=np.int32)
-    own = np.where(source[keep], around[keep], -1)
-    out[:, :4] = own
-    flat_label = np.repeat(label, 4)
-    flat_source = np.where(source, around, -1).ravel()
-    for row in np.flatnonzero((own < 0).all(axis=1)):  # inside a group: the group's
-        found = flat_source[(flat_label == label[keep][row]) & (flat_source >= 0)]
-        out[row, : min(found.size, VOID_SOURCES)] = found[:VOID_SOURCES]
-    return voids, out
+        opened[candidate] = new
+        opened = shared(opened[:num_owned])
+    return candidate[opened[candidate] == 0.0].astype(np.int32)
+
+
+def void_states(
+    msh: dolfinx.mesh.Mesh, p: ParticleSet, voids: np.ndarray, neighbours: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The history each void is integrated with: that of the particles around it.
+
+    A void's sums (:func:`parent_sums`) are those of its face neighbours holding
+    particles; a void inside a group with none takes those of its neighbours once they
+    have theirs, so the state spreads inwards from the material around the group, across
+    the ranks' ghost cells. Its material is that of its neighbour with the most volume.
+
+    Collective.
+
+    Returns:
+        The sums, ``shape=(len(voids), 13)``, the material ids, ``shape=(len(voids),)``,
+        and which voids got a state (one whose group touches no particles gets none).
+    """
+    imap = msh.topology.index_map(3)
+    num_owned = imap.size_local
+    width = 15  # the 13 sums, the material id, and whether the cell has a state
+    vec = dolfinx.la.vector(imap, width)
+    table = vec.array.reshape(-1, width)
+    table[:] = 0.0
+    if len(p):
+        table[:num_owned, :13] = parent_sums(p, p.cell, num_owned)
+        table[p.cell[::-1], 13] = p.material[::-1]  # of a particle of the cell
+        table[p.cell, 14] = 1.0
+    vec.scatter_forward()
+    around = neighbours[voids]
+    nb = np.maximum(around, 0)
+    while True:  # inwards through the groups, a layer of parents per pass
+        todo = table[voids, 14] == 0.0
+        known = (around >= 0) & (table[nb, 14] == 1.0)
+        ready = todo & known.any(axis=1)
+        if not msh.comm.allreduce(bool(ready.any()), op=MPI.LOR):
+            break
+        rows, k = voids[ready], known[ready]
+        table[rows, :13] = np.where(k[:, :, None], table[nb[ready], :13], 0.0).sum(axis=1)
+        volume = np.where(k, table[nb[ready], 0], -1.0)
+        table[rows, 13] = table[nb[ready], 13][np.arange(rows.size), volume.argmax(axis=1)]
+        table[rows, 14] = 1.0
+        vec.scatter_forward()
+    found = table[voids, 14] == 1.0
+    return table[voids, :13].copy(), table[voids, 13].astype(p.material.dtype), found
 
 
 def wall_faces(V: dolfinx.fem.FunctionSpace, exterior: np.ndarray, constrained: np.ndarray):

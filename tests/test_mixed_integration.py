@@ -326,12 +326,11 @@ def test_enclosed_voids_are_the_groups_of_empty_parents_inside_the_material():
     top. Emptied: one interior parent (a void), two face neighbours (a void), a group of
     nine (a void: size does not matter), two parents that held no material at the start
     (not a void: a cavity of the model, not a hole left by streaming), and the top layer
-    (a free surface: its group reaches the top, not a wall). Serially the voids are
-    exactly the first twelve parents; on several ranks a group split between ranks or
-    without a neighbour on its owner is left unfilled, so they are a subset.
+    (a free surface: its group reaches the top, not a wall). The voids are exactly the
+    first twelve parents, on any number of ranks (the groups may be split between them).
     """
     from fenicsx_mpm.search import face_table
-    from fenicsx_mpm.step_assembly import enclosed_voids, wall_faces
+    from fenicsx_mpm.step_assembly import enclosed_voids, void_states, wall_faces
 
     comm = MPI.COMM_WORLD
     msh = _box((6, 6, 6), (1.0, 1.0, 1.0))
@@ -390,15 +389,13 @@ def test_enclosed_voids_are_the_groups_of_empty_parents_inside_the_material():
     neighbours, exterior = face_table(msh)
     walls = wall_faces(V, exterior, bc.dofs)
     occupied = np.unique(p.cell).astype(np.int32)
-    voids, sources = enclosed_voids(msh, occupied, neighbours, walls, was_material)
+    voids = enclosed_voids(msh, occupied, neighbours, walls, was_material)
     found = np.concatenate(comm.allgather(msh.topology.original_cell_index[voids]))
-    got = set(np.searchsorted(keys, found).tolist())
-    if comm.size == 1:
-        assert got == expected
-    assert got <= expected and got, (got, expected)
-    # Every void's state comes from parents that hold particles.
-    assert np.all(np.isin(sources[sources >= 0], occupied))
-    assert np.all((sources >= 0).any(axis=1))
+    assert set(np.searchsorted(keys, found).tolist()) == expected
+    # Every void gets the state of the particles around its group, inwards across ranks.
+    sums, _, has = void_states(msh, p, voids, neighbours)
+    assert has.all() and np.all(sums[:, 0] > 0.0)
+    np.testing.assert_allclose(sums[:, 1] / sums[:, 0], 1.0, rtol=1e-12)  # V₀ / V at rest
 
 
 @pytest.mark.parametrize("formulation", ["F", "Fbar"])
