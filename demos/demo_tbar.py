@@ -17,7 +17,10 @@
 # mesh is fine, the zone ahead is compressed and the one behind extended; the soil streams
 # through the mesh and its particles are found again after every step. The soil fills the
 # slab (no free surface), so every child of the soil is integrated over its whole volume
-# (`integration="filled"`). The scene is `fenicsx_mpm.scenes.tbar`, the mesh
+# (`integration="filled"`), and so are the parents the streaming empties (where the flow
+# divides ahead of the cylinder and closes again in its wake), with the state of the
+# particles around them: left out, they would be holes in the soil, and Newton stalls
+# when particles enter them again. The scene is `fenicsx_mpm.scenes.tbar`, the mesh
 # `fenicsx_mpm.tbar_mesh`, the command-line contract `fenicsx_mpm.demo_cli`.
 #
 # ```
