@@ -46,7 +46,7 @@ from fenicsx_mpm.particle_update import (
     update_particles,
 )
 from fenicsx_mpm.particles import ParticleSet
-from fenicsx_mpm.search import create_search, face_table
+from fenicsx_mpm.search import WalkingSearch, create_search, face_table
 from fenicsx_mpm.step_assembly import StepFailure, StepSystem, wall_faces
 from fenicsx_mpm.subdivision import check_parent_mesh
 from fenicsx_mpm.timing import Timings
@@ -286,9 +286,7 @@ class MPMProblem:
         if integration not in INTEGRATIONS:
             raise ValueError(f"integration must be one of {INTEGRATIONS}, got {integration!r}")
         self.integration = integration
-        # Filled and mixed integration also integrate the voids the material encloses.
-        self._faces = None if integration == "particles" else face_table(msh)
-        self._walls = self._material_parents = None
+        self._faces = self._walls = self._material_parents = None
         self.timings = Timings()
         self._last_grid_rotation: np.ndarray | None = None  # the grid's turn in the last step
         self.on_lost = on_lost
@@ -321,16 +319,18 @@ class MPMProblem:
         x = msh.geometry.x[msh.geometry.dofmaps[0][:ncells]]
         self._child_volume0 = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 48.0  # |parent|/8
         self.motion.bind(msh, self._X_nodes)
+        if search is None and self.motion.locates_particles:
+            search = create_search(msh)
+        self.search = search
+        if integration != "particles":  # the voids the material encloses are integrated too
+            walking = isinstance(search, WalkingSearch) and search.msh is msh
+            self._faces = (search.neighbours, search.exterior) if walking else face_table(msh)
         self.set_bcs(bcs)
         self.set_loads(loads)
 
         self.linear_solver = FreeDofSolver(
             self.comm, petsc_options, petsc_options_prefix, 3 * imap.size_global
         )
-
-        if search is None and self.motion.locates_particles:
-            search = create_search(msh)
-        self.search = search
         self.particles = particles
         if self._faces is not None:  # the parents the material filled at the start
             self._material_parents = np.zeros(msh.topology.index_map(3).size_local, bool)

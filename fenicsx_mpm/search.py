@@ -319,6 +319,7 @@ class WalkingSearch:
     Attributes:
         msh: The mesh.
         neighbours: The neighbour table of :func:`build_neighbour_table`.
+        exterior: Which of its faces lie on the domain boundary (:func:`face_table`).
         tol: Absolute tolerance on barycentric coordinates: a point is in a
             cell when all four are ``>= -tol``.
         max_steps: Step cap per point; points still walking go to the fallback.
@@ -331,8 +332,7 @@ class WalkingSearch:
             raise ValueError(f"tol must be non-negative, got {tol}")
         self.msh = msh
         self._vertices = _cell_vertex_table(msh)
-        self.neighbours, c2f, opposite = _neighbours(msh)
-        self._exterior = _exterior_faces(msh, self.neighbours, c2f, opposite)
+        self.neighbours, self.exterior = face_table(msh)
         self._parallel = msh.comm.size > 1
         self.max_steps = int(max_steps)
         self._rel_tol = float(tol)
@@ -474,7 +474,7 @@ class WalkingSearch:
         pending = [np.flatnonzero(current < 0)]
         tol = self.tol
         ne_flat = self.neighbours.ravel()
-        ext_flat = self._exterior.ravel()
+        ext_flat = self.exterior.ravel()
         affine = self._affine
         Xh = np.empty((n, 4))  # homogeneous coordinates: ξ = [K | b] [X; 1]
         Xh[:, :3] = X

@@ -160,12 +160,11 @@ class StepSystem:
         p = particles
         occupied = np.unique(p.cell).astype(np.int32)
         self.voids = np.empty(0, dtype=np.int32)
-        voids = None
+        void_state = None
         if integration != "particles" and faces is not None:  # collective
-            self.voids = enclosed_voids(self.msh, occupied, *faces)
-            sums, material, found = void_states(self.msh, p, self.voids, faces[0])
-            self.voids = self.voids[found]
-            voids = [sums[found], material[found]]
+            voids = enclosed_voids(self.msh, occupied, *faces)
+            sums, material, found = void_states(self.msh, p, voids, faces[0])
+            self.voids, void_state = voids[found], (sums[found], material[found])
         self.cells = np.union1d(occupied, self.voids).astype(np.int32)
         nslots = self.cells.size * 8
         slot = np.searchsorted(self.cells, p.cell) * 8 + p.child
@@ -190,8 +189,7 @@ class StepSystem:
         fill[void_at] = True
         self.filled = fill
         self._fill_slot = np.repeat(fill, 8)
-        if voids is not None:
-            voids = (void_at, *voids)
+        voids = None if void_state is None else (void_at, *void_state)
         points = _integration_points(p, slot, held, volume, self._fill_slot, voids)
         self.num_particles = len(p)
         self.num_virtual = points["slot"].size - len(p)

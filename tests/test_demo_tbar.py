@@ -18,8 +18,8 @@ from fenicsx_mpm.scenes import tbar
 from fenicsx_mpm.tbar_mesh import TBAR_TAGS, create_tbar_mesh
 
 # The small mesh (h = 0.14 D on the cylinder) overestimates the limit force. The excess
-# falls in proportion to h (demos/README.md, T-bar: +5.8 % at 0.1 D, +2.9 % at 0.05 D with
-# steps of 0.01 D, extrapolating to 11.95); at 0.14 D and steps of 0.02 D it is +8.3 %
+# falls with h (demos/README.md, T-bar: +5.8 % at 0.1 D and +2.5 % at 0.05 D with steps of
+# 0.01 D); at 0.14 D and steps of 0.02 D it is +8.3 %
 # (N = 12.93), and a step halved by the step cutting raises N by about 1.5 % more. The
 # band allows that discretisation error and little else: a smooth cylinder (9.14) or the
 # loss of the rough condition falls below it, unmodified F (locking: N = 20.7 at 0.06 D on
