@@ -32,6 +32,15 @@ EXTRA_COLUMNS = {
         ("theta_99", "θ₉₉ (rad)", "{:.2e}"),
         ("theta_end", "θ_end (rad)", "{:.1e}"),
     ],
+    "vane_large": [
+        ("plateau_min", "T/T_lim min", "{:.4f}"),
+        ("plateau_max", "T/T_lim max", "{:.4f}"),
+        ("theta_end", "θ_end (rad)", "{:.3f}"),
+        ("steps", "steps", "{:d}"),
+        ("solves_per_step", "solves / step", "{:.1f}"),
+        ("cuts", "cuts", "{:d}"),
+        ("lost", "lost", "{:d}"),
+    ],
     "locking": [("pressure", "p", "{:.4g}"), ("pressure_lame", "p_Lamé", "{:.4g}")],
     "fe_comparison": [("num_lost", "lost", "{:d}")],
 }
@@ -414,6 +423,20 @@ def write_report(data: dict, report: Path, figures: Path, source: Path) -> None:
         "from the first point of its group (`base`); errors at round-off are drawn at 1e-16.",
         "",
     ]
+    runs: dict[tuple, list[str]] = {}
+    for p in data["points"]:
+        if "reused_from" in p:
+            origin = p["reused_from"]
+            runs.setdefault((origin["date"], origin["commit"]), []).append(p["id"])
+    for (date, commit), ids in sorted(runs.items()):
+        after_loads = next(k for k, line in enumerate(lines) if line.startswith("* load")) + 1
+        lines.insert(
+            after_loads,
+            f"* {len(ids)} of the {len(data['points'])} points are copied from the run of "
+            f"{date} (commit `{commit[:12]}`): the points the plan had then, with the same "
+            "settings (`bench/tradeoff.py --reuse`); the others were run on the date above; "
+            "the plain FE references and the scaling rows are that run's too",
+        )
     for problem, meta in data["problems"].items():
         points = [p for p in data["points"] if p["problem"] == problem]
         if not points:
@@ -427,9 +450,9 @@ def write_report(data: dict, report: Path, figures: Path, source: Path) -> None:
         if problem == "locking":
             locking_plot(points, figures / "locking_nu.png")
             lines += [f"![locking against ν]({rel / 'locking_nu.png'})", ""]
-        if problem == "vane":
-            vane_plot(points, figures / "vane_torque.png")
-            lines += [f"![vane torque curves]({rel / 'vane_torque.png'})", ""]
+        if problem in ("vane", "vane_large"):
+            vane_plot(points, figures / f"{problem}_torque.png")
+            lines += [f"![vane torque curves]({rel / f'{problem}_torque.png'})", ""]
         lines += problem_table(problem, points, fronts)
         lines += [""]
         if problem == "fe_comparison" and data.get("fe_references"):
@@ -500,6 +523,16 @@ def _notes(problem: str, data: dict) -> list[str]:
             "`create_layered_vane_mesh` + `write_mesh_with_tags`; `paper` (isotropic) and "
             "`layered` are the paper-scale meshes (the expensive points, on 2 ranks). "
             "Solver `iterative` is GMRES + GAMG.",
+            "",
+        ]
+    if problem == "vane_large":
+        return [
+            "`demos/demo_vane_large_rotation.py --no-xdmf --target θ`, F̄, one rank, the "
+            "demo's default schedule (4 steps of 5e-5 rad, 4 of 1e-4, then each 1.5 × the "
+            "last up to 2e-3 rad): from about 4e-3 rad the soil outside the failure "
+            "cylinder streams through the rotating mesh. `children-degree-2` is four "
+            "particles per child, `child-centroid` one. The soil fills the mesh, so `mixed` "
+            "fills every parent the soil fills, as `filled` does.",
             "",
         ]
     if problem == "locking":

@@ -20,6 +20,8 @@ or ``bench/scaling.py --one`` for the scaling rows. From the child the study rec
     python bench/tradeoff.py --quick --out out/tradeoff_quick.json   # about 2 minutes
     python bench/tradeoff.py --full --out bench/results/tradeoff_full.json
     python bench/report.py bench/results/tradeoff_full.json          # REPORT.md, figures
+    # only the points a new plan adds, the others copied from an earlier full run:
+    python bench/tradeoff.py --full --reuse bench/results/tradeoff_full.json --out new.json
 
 The machine may be shared: wall-clock times scatter (the load average is recorded per
 point); CPU times are steadier.
@@ -62,6 +64,12 @@ PROBLEMS: dict[str, dict[str, str]] = {
         "error": "|T_end / T_lim − 1| with T_end the torque of the last step (at 1e-3 rad in "
         "the full study); theta_99 = rotation where the torque first reaches 0.99 T_end",
     },
+    "vane_large": {
+        "title": "Vane turned through a large angle (particles streaming)",
+        "known_answer": "T_lim = 2π r_v² H c_u = 9.6191 N m at every rotation past the rise",
+        "error": "largest |T / T_lim − 1| from 1e-3 rad to the target (the plateau); the "
+        "plateau's least and largest T / T_lim are recorded beside it",
+    },
     "locking": {
         "title": "Thick cylinder, near incompressibility (locking)",
         "known_answer": "Lamé's plane-strain inner pressure for u_r(a) = δ, σ_rr(b) = 0",
@@ -89,6 +97,10 @@ REQUIRED_KEYS: dict[str, type | tuple[type, ...]] = {
 }
 """Keys every point has, with their types (``error`` is ``None`` only if not converged)."""
 
+VANE_LARGE_TARGET = 0.1
+"""Rotation of the large-rotation points (rad): far past the 0.021 rad at which standard
+integration leaves the ±5 % band, with the demo's default schedule (about 60 steps)."""
+
 VANE_SCHEDULE = {"dtheta": 5e-5, "late_after": 4, "dtheta_late": 1e-4, "steps": 12}  # to 1e-3
 VANE_SMALL = {"growth": 1.4, "n_arc": 5, "n_z": 1, "inner_size": 0.5, "outer_size": 1.2}
 VANE_RINGS = {  # first ring / r_v and rings, the band ending near 1.13–1.18 r_v
@@ -99,9 +111,10 @@ VANE_RINGS = {  # first ring / r_v and rings, the band ending near 1.13–1.18 r
 
 
 # --------------------------------------------------------------------------- the plan
-def _column(n, load, form="F", rule="child-centroid", steps=4):
+def _column(n, load, form="F", rule="child-centroid", steps=4, integration="particles"):
     return {"problem": "column", "settings": {
         "N": n, "h": 1.0 / n, "load": load, "formulation": form, "rule": rule, "steps": steps,
+        "integration": integration,
         "deformation": "small" if load <= 0.01 else "large"}}  # fmt: skip
 
 
@@ -111,12 +124,22 @@ def _stretch(rule, form, du=0.4):
         "rule": rule, "formulation": form, "du": du, "steps": steps}}  # fmt: skip
 
 
-def _vane(mesh, form="Fbar", *, rule="child-centroid", solver="direct", ranks=1, **schedule):
+def _vane(mesh, form="Fbar", *, rule="child-centroid", solver="direct", ranks=1,
+          integration="particles", **schedule):  # fmt: skip
     sched = {**VANE_SCHEDULE, **schedule}
     return {"problem": "vane", "ranks": ranks, "settings": {
         "mesh": mesh, "formulation": form, "rule": rule, "solver": solver, "ranks": ranks,
+        "integration": integration,
         **sched, "theta_end": sched["dtheta"] * min(sched["late_after"], sched["steps"])
         + sched["dtheta_late"] * max(sched["steps"] - sched["late_after"], 0)}}  # fmt: skip
+
+
+def _vane_large(integration, rule="children-degree-2", target=VANE_LARGE_TARGET, ranks=1):
+    # Standard integration cuts steps past 0.02 rad (about a minute a step): a shorter run.
+    target = min(target, 0.03) if integration == "particles" else target
+    return {"problem": "vane_large", "ranks": ranks, "settings": {
+        "mesh": "layered-small", "formulation": "Fbar", "rule": rule,
+        "integration": integration, "ranks": ranks, "target": target}}  # fmt: skip
 
 
 def _locking(nu, form, n=4):
@@ -148,7 +171,7 @@ def plan(mode: str) -> dict:
             _stretch("child-centroid", "F"), _stretch("paper11", "Fbar"),
             _vane("layered-small", steps=4), _locking(0.3, "F", 2), _locking(0.4999, "F", 2),
             _locking(0.4999, "Fbar", 2), _fe((8, 2, 2), "child-centroid"),
-            _fe((8, 2, 2), "rule:paper11"),
+            _fe((8, 2, 2), "rule:paper11"), _vane_large("mixed", "child-centroid", 0.006),
         ]  # fmt: skip
         return {"points": points, "fe_references": [(8, 2, 2)], "scaling_sizes": [6, 8],
                 "vane_meshes": {}}  # fmt: skip
@@ -160,6 +183,10 @@ def plan(mode: str) -> dict:
             points += [_column(n, load, form) for n in (2, 4, 8, 16)]
         points += [_column(8, load, "F", rule) for rule in ("paper11", "degree-6")]
     points += [_column(8, 0.3, "F", steps=s) for s in (1, 2, 8, 16)]
+    # Mixed integration (added after the first full run, so the ids above keep their rows).
+    for form in ("F", "Fbar"):
+        points += [_column(n, 0.3, form, integration="mixed") for n in (2, 4, 8, 16)]
+    points += [_column(16, 0.01, form, integration="mixed") for form in ("F", "Fbar")]
     rules = ("paper11", "paper11-split", "child-centroid", "degree-6", "xg-3", "xg-4")
     points += [_stretch(rule, form) for rule in rules for form in ("F", "Fbar")]
     points += [_stretch("paper11", form, du) for form in ("F", "Fbar") for du in (0.2, 0.8)]
@@ -180,6 +207,15 @@ def plan(mode: str) -> dict:
         _vane("ring-0.03", "F"),
         _vane("paper", ranks=2),
         _vane("layered", ranks=2),
+        _vane("layered-small", integration="mixed"),
+        _vane("layered-small", "F", integration="mixed"),
+    ]
+    points += [
+        _vane_large("particles"),
+        _vane_large("filled"),
+        _vane_large("mixed"),
+        _vane_large("filled", "child-centroid"),
+        _vane_large("mixed", "child-centroid"),
     ]
     for n in (2, 4, 8):
         points += [
@@ -267,7 +303,8 @@ def _point_cmd(spec: dict, out: Path, meshes: dict) -> list[str]:
         script = [str(DEMOS / "demo_column_self_weight.py"),
                   "--refinements", "1", str(s["N"]), "--small-load", "0",
                   "--load", repr(s["load"]), "--formulation", s["formulation"],
-                  "--rule", s["rule"], "--steps", str(s["steps"])]  # fmt: skip
+                  "--rule", s["rule"], "--steps", str(s["steps"]),
+                  "--integration", s.get("integration", "particles")]  # fmt: skip
         script += ["--no-progress"]
     elif problem == "stretch":
         script = [str(DEMOS / "demo_uniaxial_stretch.py"), "--rule", s["rule"],
@@ -279,7 +316,13 @@ def _point_cmd(spec: dict, out: Path, meshes: dict) -> list[str]:
                   "--formulation", s["formulation"], "--rule", s["rule"],
                   "--solver", s["solver"], "--dtheta", repr(s["dtheta"]),
                   "--late-after", str(s["late_after"]), "--dtheta-late", repr(s["dtheta_late"]),
-                  "--steps", str(s["steps"]), "--no-xdmf"]  # fmt: skip
+                  "--steps", str(s["steps"]), "--no-xdmf",
+                  "--integration", s.get("integration", "particles")]  # fmt: skip
+    elif problem == "vane_large":
+        script = [str(DEMOS / "demo_vane_large_rotation.py"), "--mesh", s["mesh"],
+                  "--formulation", s["formulation"], "--rule", s["rule"],
+                  "--integration", s["integration"], "--target", repr(s["target"]),
+                  "--no-xdmf", "--snapshots", ""]  # fmt: skip
     elif problem == "locking":
         job = {"kind": "locking", **{k: s[k] for k in ("nu", "formulation", "n", "rule", "rtol")}}
         script = [str(Path(__file__).resolve()), "--point", json.dumps(job)]
@@ -375,6 +418,28 @@ def _extract(spec: dict, summary: dict, meshes: dict) -> dict:
                       "parents": summary["parents"], "cuts": sum(summary["cuts"][f]),
                       "line_search_halvings": sum(summary["backtracks"][f]),
                       "torque_over_limit": [t / t_lim for t in torque], "rotation": rotation},
+        }  # fmt: skip
+    if problem == "vane_large":
+        f = s["formulation"]
+        ratio, plateau = summary["torque_ratio"][f], summary["plateau"][f]
+        rotation = summary["rotation"][: len(ratio)]
+        reached = summary["failed"][f] is None and rotation[-1] >= s["target"] * (1 - 1e-9)
+        lo, hi = plateau["min"], plateau["max"]
+        return {
+            "error": max(abs(lo - 1.0), abs(hi - 1.0)) if lo is not None else None,
+            "wall_s": summary["run_time"][f],
+            "wall_s_source": "run_time[formulation]",
+            "dofs": meshes[s["mesh"]]["dofs"] if s["mesh"] in meshes else 0,
+            "particles": int(summary["particles"][f]),
+            "newton_solves": int(sum(summary["newton_solves"][f])),
+            "converged": reached,
+            "extra": {"plateau_min": lo, "plateau_max": hi, "theta_end": rotation[-1],
+                      "steps": len(ratio) - 1, "cuts": sum(summary["cuts"][f]),
+                      "crossed_total": summary["particles_crossed_total"][f][-1],
+                      "lost": summary["lost_particles"][f][-1],
+                      "solves_per_step": sum(summary["newton_solves"][f]) / max(len(ratio) - 1, 1),
+                      "torque_over_limit": ratio, "rotation": rotation,
+                      "failed": summary["failed"][f]},
         }  # fmt: skip
     if problem == "locking":
         return {
@@ -607,7 +672,13 @@ def _slope(x, y) -> float:
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
 
-def study(mode: str, out: Path, *, only: set[str] | None = None) -> dict:
+def _same_settings(problem: str, old: dict, new: dict) -> bool:
+    # Points recorded before integration was a setting used the standard one.
+    defaults = {"integration": "particles"} if problem in ("column", "vane") else {}
+    return {**defaults, **old} == new
+
+
+def study(mode: str, out: Path, *, only: set[str] | None = None, reuse: Path | None = None) -> dict:
     """Run every point of a mode and write the JSON file.
 
     Args:
@@ -615,11 +686,15 @@ def study(mode: str, out: Path, *, only: set[str] | None = None) -> dict:
         out: The JSON file to write (rewritten after every point, so a long run can be
             followed and a stopped one keeps what it measured).
         only: Problems to run (and ``"scaling"``); ``None``: all.
+        reuse: An earlier study's JSON file: its points with the same problem and settings
+            are copied rather than run again (marked ``reused_from``), with its plain FE
+            references and scaling rows unless those are run; the new points are run.
 
     Returns:
         The study's dictionary (as written).
     """
     spec = plan(mode)
+    earlier = json.loads(reuse.read_text()) if reuse is not None else None
     started = time.perf_counter()
     result = {
         "study": "tradeoff",
@@ -642,35 +717,58 @@ def study(mode: str, out: Path, *, only: set[str] | None = None) -> dict:
         out.write_text(json.dumps(result, indent=1, default=float).replace("NaN", "null"))
 
     points = [p for p in spec["points"] if only is None or p["problem"] in only]
+    kept: dict[int, dict] = {}
+    if earlier is not None:
+        origin = {"file": str(reuse), "date": earlier["date"], "commit": earlier["commit"]}
+        result["reused"] = {**origin, "points": []}
+        for k, p in enumerate(points):
+            for old in earlier["points"]:
+                if old["problem"] == p["problem"] and _same_settings(
+                    p["problem"], old["settings"], p["settings"]
+                ):
+                    first = old.get("reused_from", origin)  # the run that measured it
+                    kept[k] = {**old, "settings": p["settings"], "reused_from": first}
+                    break
+        result["fe_references"] = earlier.get("fe_references", [])
+        result["scaling"] = earlier.get("scaling", {})
+        result["vane_meshes"] = earlier.get("vane_meshes", {})
     with tempfile.TemporaryDirectory(prefix="tradeoff_") as tmpname:
         tmp = Path(tmpname)
-        used = {p["settings"]["mesh"] for p in points if p["problem"] == "vane"}
+        run_now = [p for k, p in enumerate(points) if k not in kept]
+        used = {p["settings"]["mesh"] for p in run_now if p["problem"] in ("vane", "vane_large")}
         if used:
             job = {"kind": "vane_meshes",
                    "generate": {k: v for k, v in spec["vane_meshes"].items() if k in used},
                    "named": sorted(used - set(spec["vane_meshes"]))}  # fmt: skip
             meshes, child = run_helper(job, tmp)
-            result["vane_meshes"] = {**meshes, "_generation_s": child["process_wall_s"]}
+            result["vane_meshes"] = {
+                **result["vane_meshes"],
+                **meshes,
+                "_generation_s": child["process_wall_s"],
+            }
         for k, p in enumerate(points):
-            record = run_point(p, result["vane_meshes"], tmp)
+            record = kept.get(k) or run_point(p, result["vane_meshes"], tmp)
             record["id"] = (
                 f"{p['problem']}-{sum(q['problem'] == p['problem'] for q in points[:k]) + 1:02d}"
             )
             result["points"].append(record)
+            if k in kept:
+                result["reused"]["points"].append(record["id"])
+                continue
             err = record["error"]
             print(f"[{time.perf_counter() - started:7.1f} s] {record['id']:18s} "
                   f"{json.dumps(p['settings'])[:90]:90s} error "
                   f"{'failed' if err is None else f'{err:.3e}'} wall {record['wall_s']:.2f} s",
                   flush=True)  # fmt: skip
             save()
-        if only is None or "fe_comparison" in only:
+        if (only is None or "fe_comparison" in only) and earlier is None:
             for cells in spec["fe_references"]:
                 ref, child = run_helper({"kind": "fe_solve", "cells": list(cells)}, tmp)
                 ref.update({"process_wall_s": child["process_wall_s"], "cpu_s": child["cpu_s"],
                             "peak_rss_mb": child["peak_rss_mb"]})  # fmt: skip
                 result["fe_references"].append(ref)
             save()
-        if only is None or "scaling" in only:
+        if (only is None or "scaling" in only) and earlier is None:
             rows = []
             for n in spec["scaling_sizes"]:
                 rows.append(run_scaling(n, tmp))
@@ -705,6 +803,9 @@ def main(argv: list[str] | None = None) -> None:
     mode.add_argument("--point", help=argparse.SUPPRESS)  # a helper job (JSON), see helper()
     parser.add_argument("--only", nargs="*", help="problems to run (and 'scaling')")
     parser.add_argument("--out", type=Path, required=True, help="JSON file (folder for --point)")
+    parser.add_argument(
+        "--reuse", type=Path, help="earlier study JSON: copy its points, run only the new ones"
+    )
     args = parser.parse_args(argv)
     if args.point is not None:
         helper(json.loads(args.point), args.out)
@@ -713,7 +814,12 @@ def main(argv: list[str] | None = None) -> None:
         unknown = set(args.only) - set(PROBLEMS) - {"scaling"}
         if unknown:
             parser.error(f"--only: unknown problems {sorted(unknown)}; known: {sorted(PROBLEMS)}")
-    result = study("full" if args.full else "quick", args.out, only=set(args.only or []) or None)
+    result = study(
+        "full" if args.full else "quick",
+        args.out,
+        only=set(args.only or []) or None,
+        reuse=args.reuse,
+    )
     bad = [p["id"] for p in result["points"] if not p["converged"]]
     print(
         f"{len(result['points'])} points in {result['duration_s']:.0f} s; "

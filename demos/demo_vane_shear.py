@@ -36,11 +36,12 @@
 # against Σ (x × f)·e_z over the blade nodes), `newton_iterations`†, `residuals`†, `cuts`†,
 # `backtracks`† (per step), `plastic_profile` (`r_over_rv` bin centres, † mean eps_p per bin
 # at the end), `failure_radius_over_rv`† (r/r_v of its peak), `pictures`†, `run_time`†,
-# `total_time`, `mesh`, `rule`, `solver`, `ranks`, `steps`, `dtheta`, `dtheta_late`,
-# `late_after`, `E`, `nu`, `rho_y`, `parents`, `particles`†, `failed`† (message or null),
-# `error` (a refused input or the first failure, else null: the demo then exits with status
-# 1 and that line on stderr; a refusal before any work writes the parameters, `torque: {}`,
-# `failed` and `error` only), `restarted_from`† and `checkpoints`† (step, folder or null).
+# `total_time`, `mesh`, `rule`, `integration`, `solver`, `ranks`, `steps`, `dtheta`,
+# `dtheta_late`, `late_after`, `E`, `nu`, `rho_y`, `parents`, `particles`†, `failed`†
+# (message or null), `error` (a refused input or the first failure, else null: the demo
+# then exits with status 1 and that line on stderr; a refusal before any work writes the
+# parameters, `torque: {}`, `failed` and `error` only), `restarted_from`† and
+# `checkpoints`† (step, folder or null).
 
 # %%
 import argparse
@@ -58,7 +59,7 @@ from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import load_vane_mesh
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import RigidRotation
-from fenicsx_mpm.problem import ConvergenceError, MPMProblem
+from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
 from fenicsx_mpm.scenes import vane
 
 # %%
@@ -75,6 +76,7 @@ add("--rho-y", type=float, default=vane.RHO_Y, help="ρ_y (Pa)")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
 add("--solver", choices=sorted(vane.SOLVERS), default="direct")
 add("--rule", default="child-centroid", help="particle rule (e.g. 'paper11')")
+add("--integration", choices=INTEGRATIONS, default="particles", help="how children are integrated")
 add("--max-iterations", type=int, default=40, help="Newton iterations per attempt before a cut")
 add("--write-every", type=int, default=0, help="XDMF every k steps (0: last)")
 add("--no-xdmf", action="store_true", help="write no XDMF files")
@@ -97,7 +99,8 @@ formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulatio
 # a summary.json with the parameters and the reason.
 
 # %%
-keys = ("rule", "solver", "steps", "dtheta", "dtheta_late", "late_after", "E", "nu", "rho_y")
+keys = ("rule", "integration", "solver", "steps", "dtheta", "dtheta_late", "late_after")
+keys += ("E", "nu", "rho_y")
 parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
 
 
@@ -156,6 +159,7 @@ def analysis(formulation: str) -> dict:
         petsc_options=vane.SOLVERS[args.solver],
         petsc_options_prefix=f"vane_{formulation}_",
         max_iterations=args.max_iterations,
+        integration=args.integration,
     )
     vane.set_rotation(prob, facet_tags, increments[0])
     rec, first = vane.empty_record(), restarts.get(formulation, 0) + 1

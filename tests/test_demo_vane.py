@@ -151,6 +151,7 @@ def test_layered_vane_limit_torque(tmp_path):
     )
     assert np.allclose(s["rotation"][-1], 6e-4, rtol=1e-12)
     assert s["failed"] == {"F": None, "Fbar": None}
+    assert s["integration"] == "particles"  # the demo's default, recorded
     T_lim = s["torque_limit_analytical"]
     TB, TF = np.array(s["torque"]["Fbar"]) / T_lim, np.array(s["torque"]["F"]) / T_lim
     assert 1.0 < TB[-1] < 1.05  # measured 1.0225

@@ -167,6 +167,40 @@ def test_vane_limit_torque_is_two_pi_r2_h_cu(quick):
         assert row["error"] == pytest.approx(abs(ratios[-1] - 1.0), rel=1e-12)
 
 
+def test_vane_past_crossing_stays_at_the_limit_torque(quick):
+    """The large-rotation row: streaming particles, and the plateau near 2π r_v² H c_u."""
+    t_lim = 2.0 * math.pi * VANE_R**2 * VANE_R * VANE_RHO_Y / math.sqrt(2.0)
+    (row,) = _rows(quick, "vane_large")
+    x = row["extra"]
+    assert x["crossed_total"] > 0 and x["lost"] == 0  # particles stream, none lost
+    assert x["theta_end"] == pytest.approx(row["settings"]["target"], rel=1e-9)
+    ratios, rotation = np.array(x["torque_over_limit"]), np.array(x["rotation"])
+    plateau = ratios[rotation >= 1e-3 * (1 - 1e-12)]
+    assert 1.0 < plateau.min() and plateau.max() < 1.05  # small layered mesh: about 1.024
+    assert x["plateau_min"] == pytest.approx(plateau.min(), rel=1e-12)
+    assert row["error"] == pytest.approx(np.abs(plateau - 1.0).max(), rel=1e-12)
+    assert t_lim == pytest.approx(9.6191, rel=1e-4)
+
+
+def test_reused_points_are_copied_not_run(quick, tmp_path):
+    """``--reuse`` of a study with the same plan copies every point and runs none."""
+    first = tmp_path / "first.json"
+    first.write_text(json.dumps(quick))
+    again = tmp_path / "again.json"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "tradeoff.py"), "--quick", "--reuse", str(first),
+         "--out", str(again)],
+        capture_output=True, text=True, cwd=ROOT, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    data = json.loads(again.read_text())
+    assert [p["id"] for p in data["points"]] == [p["id"] for p in quick["points"]]
+    assert data["reused"]["points"] == [p["id"] for p in quick["points"]]
+    for old, new in zip(quick["points"], data["points"], strict=True):
+        assert new["error"] == old["error"] and new["reused_from"]["date"] == quick["date"]
+    assert data["duration_s"] < 60.0  # nothing was run
+
+
 def test_report_writes_every_table_and_figure(quick, tmp_path):
     import report
 
