@@ -426,16 +426,24 @@ def write_report(data: dict, report: Path, figures: Path, source: Path) -> None:
     runs: dict[tuple, list[str]] = {}
     for p in data["points"]:
         if "reused_from" in p:
-            origin = p["reused_from"]
-            runs.setdefault((origin["date"], origin["commit"]), []).append(p["id"])
-    for (date, commit), ids in sorted(runs.items()):
-        after_loads = next(k for k, line in enumerate(lines) if line.startswith("* load")) + 1
+            o = p["reused_from"]
+            runs.setdefault((o["date"], o["commit"], o.get("machine", "?")), []).append(p["id"])
+    at = next(k for k, line in enumerate(lines) if line.startswith("* load")) + 1
+    for date, commit, machine in sorted(runs, reverse=True):
+        ids = runs[date, commit, machine]
         lines.insert(
-            after_loads,
+            at,
             f"* {len(ids)} of the {len(data['points'])} points are copied from the run of "
-            f"{date} (commit `{commit[:12]}`): the points the plan had then, with the same "
-            "settings (`bench/tradeoff.py --reuse`); the others were run on the date above; "
-            "the plain FE references and the scaling rows are that run's too",
+            f"{date} (commit `{commit[:12]}`, {machine}): points with the same settings in "
+            f"that run's plan (`bench/tradeoff.py --reuse`), {_id_ranges(ids)}; the others "
+            "were run on the date above",
+        )
+    if runs:
+        oldest = min(runs)
+        lines.insert(
+            at + len(runs),
+            f"* the plain FE references and the scaling rows are those of the run of "
+            f"{oldest[0]} ({oldest[2]}); compare wall times only within one run",
         )
     for problem, meta in data["problems"].items():
         points = [p for p in data["points"] if p["problem"] == problem]
@@ -488,6 +496,26 @@ def write_report(data: dict, report: Path, figures: Path, source: Path) -> None:
         lines += scaling_table(data["scaling"])
         lines += [""]
     report.write_text("\n".join(lines) + "\n")
+
+
+def _id_ranges(ids: list[str]) -> str:
+    """``column-01 … -24, stretch-01 … -18``: consecutive ids of a problem as one range."""
+    groups: dict[str, list[int]] = {}
+    for i in ids:
+        problem, number = i.rsplit("-", 1)
+        groups.setdefault(problem, []).append(int(number))
+    parts = []
+    for problem, numbers in groups.items():
+        start = prev = numbers[0]
+        for n in [*numbers[1:], None]:
+            if n is not None and n == prev + 1:
+                prev = n
+                continue
+            span = f"`{problem}-{start:02d}`" + (f" … `-{prev:02d}`" if prev != start else "")
+            parts.append(span)
+            if n is not None:
+                start = prev = n
+    return ", ".join(parts)
 
 
 def _notes(problem: str, data: dict) -> list[str]:

@@ -719,7 +719,8 @@ def study(mode: str, out: Path, *, only: set[str] | None = None, reuse: Path | N
     points = [p for p in spec["points"] if only is None or p["problem"] in only]
     kept: dict[int, dict] = {}
     if earlier is not None:
-        origin = {"file": str(reuse), "date": earlier["date"], "commit": earlier["commit"]}
+        origin = {"file": str(reuse), "date": earlier["date"], "commit": earlier["commit"],
+                  "machine": earlier["machine"].get("Model name", "?")}  # fmt: skip
         result["reused"] = {**origin, "points": []}
         for k, p in enumerate(points):
             for old in earlier["points"]:

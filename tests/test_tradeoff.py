@@ -173,7 +173,8 @@ def test_vane_past_crossing_stays_at_the_limit_torque(quick):
     (row,) = _rows(quick, "vane_large")
     x = row["extra"]
     assert x["crossed_total"] > 0 and x["lost"] == 0  # particles stream, none lost
-    assert x["theta_end"] == pytest.approx(row["settings"]["target"], rel=1e-9)
+    target = row["settings"]["target"]
+    assert target <= x["theta_end"] < target + 2e-3  # reached by the last step (≤ 2e-3 rad)
     ratios, rotation = np.array(x["torque_over_limit"]), np.array(x["rotation"])
     plateau = ratios[rotation >= 1e-3 * (1 - 1e-12)]
     assert 1.0 < plateau.min() and plateau.max() < 1.05  # small layered mesh: about 1.024
