@@ -139,7 +139,8 @@ def _vane_large(integration, rule="children-degree-2", target=VANE_LARGE_TARGET,
     target = min(target, 0.03) if integration == "particles" else target
     return {"problem": "vane_large", "ranks": ranks, "settings": {
         "mesh": "layered-small", "formulation": "Fbar", "rule": rule,
-        "integration": integration, "ranks": ranks, "target": target}}  # fmt: skip
+        "integration": integration, "ranks": ranks, "target": target,
+        "step_control": "schedule"}}  # fmt: skip
 
 
 def _locking(nu, form, n=4):
@@ -322,6 +323,7 @@ def _point_cmd(spec: dict, out: Path, meshes: dict) -> list[str]:
         script = [str(DEMOS / "demo_vane_large_rotation.py"), "--mesh", s["mesh"],
                   "--formulation", s["formulation"], "--rule", s["rule"],
                   "--integration", s["integration"], "--target", repr(s["target"]),
+                  "--steps", s.get("step_control", "schedule"),
                   "--no-xdmf", "--snapshots", ""]  # fmt: skip
     elif problem == "locking":
         job = {"kind": "locking", **{k: s[k] for k in ("nu", "formulation", "n", "rule", "rtol")}}
@@ -675,6 +677,8 @@ def _slope(x, y) -> float:
 def _same_settings(problem: str, old: dict, new: dict) -> bool:
     # Points recorded before integration was a setting used the standard one.
     defaults = {"integration": "particles"} if problem in ("column", "vane") else {}
+    if problem == "vane_large":  # and before the solver chose the steps, the schedule
+        defaults = {"step_control": "schedule"}
     return {**defaults, **old} == new
 
 

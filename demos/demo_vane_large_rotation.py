@@ -6,8 +6,14 @@
 # failure cylinder stays put, so from about $4 \cdot 10^{-3}$ rad on the particles stream
 # through the mesh. A perfectly plastic soil keeps the torque at $T_\text{lim} = 2 \pi r_v^2
 # H c_u$ however far the vane turns; the run measures how far the torque drifts from it as
-# particles cross cells. Steps: `--rise-steps` of `--dtheta`, `--plateau-steps` of twice
-# that, then each `--growth` times the last, up to `--dtheta-max`. With standard
+# particles cross cells. Steps (`--steps adaptive`, the default) are chosen by the solver
+# (`fenicsx_mpm.step_control.AdaptiveSteps`): the first turns `--dtheta`, and each next one
+# grows by up to `--growth` while Newton converges in fewer than `--target-solves` solves and
+# the children's strain per step stays under `--max-strain`, shrinks when not, and stays
+# within `--dtheta-min` and `--dtheta-max`; F, run after F̄, takes F̄'s steps again, so the
+# two are compared at the same rotations. `--steps schedule` is the hand-built schedule:
+# `--rise-steps` of `--dtheta`, `--plateau-steps` of twice that, then each `--growth` times
+# the last, up to `--dtheta-max` (2e-3 rad). With standard
 # integration (`--integration particles`) emptied and doubled children break the
 # equilibrium of the band and the torque falls away; `--integration filled` (the default;
 # the soil fills the mesh) integrates every child over its own volume (`demos/VANE.md` §7);
@@ -38,7 +44,10 @@
 # (relative change of the total particle volume and mass, per step), `newton_solves`† and
 # `step_time`† (per step), `cuts`†, `run_time`†, `pictures`†, `particles`†, `failed`†,
 # `error`, the parameters (`mesh`, `parents`, `rule`, `integration`, `solver`, `ranks`,
-# `target`, `dtheta`, `dtheta_max`, `growth`, `steps`), `restarted_from`† and
+# `target`, `dtheta`, `dtheta_max`, `growth`, `steps` (the steps taken), `step_control`,
+# `dtheta_min`, `target_solves`, `max_solves`, `max_strain`), `step_size`† and
+# `step_reason`† (each step's rotation and why it has it: `initial`, `grow`, `keep`,
+# `newton`, `strain`, `cut`, `max`, `min`, `target`, or `schedule`), `restarted_from`† and
 # `checkpoints`†. A failed run exits with status 1 and one line on stderr, and still writes
 # summary.json with the steps that converged.
 
@@ -59,17 +68,34 @@ from fenicsx_mpm.meshes import load_vane_mesh
 from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
 from fenicsx_mpm.scenes import vane
+from fenicsx_mpm.step_control import AdaptiveSteps, FixedSteps, StepController, solve_to
+
+# Step control by default (demos/VANE.md §7). Past the elastic rise Newton takes 5–7 solves
+# per step whatever the step (particles cross at every one), so the step is kept from 6 to 10
+# solves and shrinks only above; the cap keeps the torque's step error small (steps of 4e-3
+# rad lower it by 2 % at 0.05 rad, 2e-3 rad by 0.25 %); no bound on the strain per step.
+DTHETA_MAX = 2e-3
+TARGET_SOLVES, MAX_SOLVES = 6, 10
+MAX_STRAIN = 0.0
 
 # %%
 parser = argparse.ArgumentParser(description="Vane turned through a large angle, F and F-bar.")
 add = parser.add_argument
 add("--mesh", default="layered-small", help="layered-small, coarse, paper, layered or XDMF")
 add("--target", type=float, default=0.5, help="rotation to reach (rad; by the last step)")
-add("--dtheta", type=float, default=5e-5, help="rotation of the first --rise-steps steps")
-add("--rise-steps", type=int, default=4, help="steps of --dtheta (the elastic rise)")
-add("--plateau-steps", type=int, default=4, help="then steps of 2 --dtheta")
-add("--growth", type=float, default=1.5, help="then each step this many times the last")
-add("--dtheta-max", type=float, default=2e-3, help="largest rotation per step (rad)")
+add("--steps", choices=["adaptive", "schedule"], default="adaptive",
+    help="adaptive: the solver chooses each step; schedule: the steps of --rise-steps, "
+    "--plateau-steps and --growth")  # fmt: skip
+add("--dtheta", type=float, default=5e-5, help="rotation of the first step(s) (rad)")
+add("--rise-steps", type=int, default=4, help="schedule: steps of --dtheta (the elastic rise)")
+add("--plateau-steps", type=int, default=4, help="schedule: then steps of 2 --dtheta")
+add("--growth", type=float, default=1.5, help="largest growth of a step over the last")
+add("--dtheta-max", type=float, default=DTHETA_MAX, help="largest rotation per step (rad)")
+add("--dtheta-min", type=float, default=1e-5, help="adaptive: smallest rotation per step")
+add("--target-solves", type=int, default=TARGET_SOLVES, help="adaptive: Newton solves aimed at")
+add("--max-solves", type=int, default=MAX_SOLVES, help="adaptive: more solves shrink the step")
+add("--max-strain", type=float, default=MAX_STRAIN,
+    help="adaptive: bound on the children's strain per step (0: none)")  # fmt: skip
 add("--plateau-from", type=float, default=1e-3, help="rotation the plateau is judged from")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
 add("--integration", choices=INTEGRATIONS, default="filled", help="how children are integrated")
@@ -95,9 +121,15 @@ formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulatio
 
 # %%
 errors = ArgumentErrors()
-for flag in ("--target", "--dtheta", "--dtheta-max", "--plateau-from"):
+for flag in ("--target", "--dtheta", "--dtheta-max", "--dtheta-min", "--plateau-from"):
     errors.positive(flag, getattr(args, flag[2:].replace("-", "_")))
 errors.need(args.growth >= 1.0, "--growth", "≥ 1", args.growth)
+adaptive_growth = args.steps == "schedule" or args.growth != 1.0  # < 1 is refused above
+errors.need(adaptive_growth, "--growth", "> 1 with --steps adaptive", args.growth)
+errors.need(args.dtheta_min <= args.dtheta_max, "--dtheta-min", "≤ --dtheta-max", args.dtheta_min)
+errors.need(args.max_strain >= 0.0, "--max-strain", "≥ 0", args.max_strain)
+errors.at_least("--target-solves", args.target_solves, 1)
+errors.at_least("--max-solves", args.max_solves, args.target_solves)
 errors.at_least("--rise-steps", args.rise_steps, 0)
 errors.at_least("--plateau-steps", args.plateau_steps, 0)
 errors.at_least("--max-iterations", args.max_iterations, 1)
@@ -109,23 +141,51 @@ try:
     snapshots = sorted(float(s) for s in args.snapshots.split(",") if s.strip())
 except ValueError:
     errors.append(f"--snapshots must be rotations separated by commas, got {args.snapshots!r}")
-increments = [args.dtheta] * args.rise_steps + [2 * args.dtheta] * args.plateau_steps
-while sum(increments) < args.target * (1 - 1e-12) and not errors:
-    last = increments[-1] if increments else args.dtheta
-    increments.append(min(last * args.growth, args.dtheta_max))  # a longer run shares its steps
-rotation = np.concatenate([[0.0], np.cumsum(increments)])
+# Sizes are in units of --dtheta (the nominal step: MPMProblem.solve_step(size) scales it).
+if args.steps == "schedule":
+    increments = [args.dtheta] * args.rise_steps + [2 * args.dtheta] * args.plateau_steps
+    while sum(increments) < args.target * (1 - 1e-12) and not errors:
+        last = increments[-1] if increments else args.dtheta
+        increments.append(min(last * args.growth, args.dtheta_max))  # a longer run shares its steps
+    total = float(np.sum(increments)) if increments else args.target
+else:
+    increments, total = [], args.target
 keys = ("rule", "integration", "solver", "target", "dtheta", "dtheta_max", "growth")
+keys += ("steps", "dtheta_min", "target_solves", "max_solves", "max_strain")
 parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
-parameters["steps"] = len(increments)
+parameters["step_control"] = parameters.pop("steps")
+parameters["steps"] = len(increments) if increments else None  # adaptive: the steps taken
 
 
 def refused(reason: str) -> dict:
     return {**parameters, "torque": {}, "failed": {f: reason for f in formulations}}
 
 
+def controller(steps_of_first: list[float] | None) -> StepController:
+    """The step sizes of a run: the schedule, F̄'s steps again for F (so the two are
+    compared at the same rotations), or chosen by the solver."""
+    if increments:
+        return FixedSteps([d / args.dtheta for d in increments])
+    if steps_of_first:
+        return FixedSteps([d / args.dtheta for d in steps_of_first])
+    return AdaptiveSteps(
+        initial=1.0,
+        min_size=args.dtheta_min / args.dtheta,
+        max_size=args.dtheta_max / args.dtheta,
+        target_solves=args.target_solves,
+        max_solves=args.max_solves,
+        max_strain=args.max_strain or None,
+        growth=args.growth,
+    )
+
+
 run.check_input(errors, refused)
 restarts = run.find_restarts(
-    args.restart, formulations, len(increments), refused, checkpoint_every=args.checkpoint_every
+    args.restart,
+    formulations,
+    len(increments) if increments else 10**9,
+    refused,
+    checkpoint_every=args.checkpoint_every,
 )
 try:
     msh, cell_tags, facet_tags = load_vane_mesh(comm, args.mesh)
@@ -133,7 +193,8 @@ except ValueError as err:
     run.refuse(f"--mesh: {err}", refused)
 material = HenckyVonMises(E=vane.E, nu=vane.NU, rho_y=vane.RHO_Y)
 T_lim = vane.torque_limit(material)
-run.log(f"mesh {args.mesh}: {len(increments)} steps to {rotation[-1]:.3f} rad, T_lim {T_lim:.4f}")
+how = f"{len(increments)} steps" if increments else "steps chosen by the solver"
+run.log(f"mesh {args.mesh}: {how} to {total:.3f} rad, T_lim {T_lim:.4f}")
 
 # %% [markdown]
 # ## One analysis
@@ -164,16 +225,28 @@ def analysis(formulation: str, records: dict) -> None:
         integration=args.integration,
         on_lost="drop",  # counted and reported rather than ending the run
     )
+    vane.set_rotation(prob, facet_tags, args.dtheta)  # the nominal step; sizes scale it
     start = vane.soil_totals(prob.particles, msh, soil_cells)
     keys = ("newton_solves", "step_time", "cuts", "particles_crossed", "lost_particles")
-    rec = {"torque": [0.0], **{k: [] for k in keys}, "failed": None, "start": start.tolist()}
+    keys += ("step_size", "step_reason")
+    rec = {"rotation": [0.0], "torque": [0.0], **{k: [] for k in keys}}
+    rec.update(failed=None, start=start.tolist())
     rec.update(empty_children=[int(start[2])], volume_change=[0.0], mass_change=[0.0])
-    first = restarts.get(formulation, 0) + 1
-    if formulation in restarts:  # the conditions of the checkpoint's step, then its state
-        vane.set_rotation(prob, facet_tags, increments[max(first - 2, 0)])
-        rec = prob.restore(run.restart_folder(formulation))["record"]
+    first = next((r for f, r in records.items() if f != formulation), None)
+    steps = controller(first["step_size"] if first else None)
+    if formulation in restarts:  # the checkpoint's state, its record and its controller
+        data = prob.restore(run.restart_folder(formulation))
+        rec = data["record"]
+        done = increments[: len(rec["torque"]) - 1]  # a checkpoint from a schedule run
+        rec.setdefault("rotation", [0.0, *np.cumsum(done).tolist()])
+        rec.setdefault("step_size", done)
+        rec.setdefault("step_reason", ["schedule"] * len(done))
+        if "controller" in data:
+            steps.set_state(data["controller"])
+        elif increments:
+            steps.set_state({"taken": len(done)})
         start = np.array(rec["start"])
-        run.log(f"{formulation}: restarted after step {first - 1}")
+        run.log(f"{formulation}: restarted after step {restarts[formulation]}")
     records[formulation] = rec
     before = rec.get("run_time", 0.0)  # of the run up to the checkpoint
     rec.update(snapshots=[], particles=comm.allreduce(len(particles)))  # not checkpointed
@@ -182,38 +255,58 @@ def analysis(formulation: str, records: dict) -> None:
         files = (args.out / f"{kind}_{formulation}.xdmf" for kind in ("mesh", "particles"))
         writer = vane.VaneWriter(*files, msh, particles, vtkhdf=True)  # and .vtkhdf
         writer.write(prob)
-    pending = [t for t in snapshots if t > rotation[first - 1] * (1 + 1e-9)]
-    for step in range(first, len(increments) + 1):
-        vane.set_rotation(prob, facet_tags, increments[step - 1])
-        try:
-            result = prob.solve_step()
-        except ConvergenceError as err:
-            rec["failed"] = str(err)
-            run.log(f"{formulation}: step {step} failed: {err}")
-            break
-        torque, now = result.torques["blade"], vane.soil_totals(prob.particles, msh, soil_cells)
+    pending = [t for t in snapshots if t > rec["rotation"][-1] * (1 + 1e-9)]
+    nominal_total = total / args.dtheta
+
+    def step_done(result, choice) -> None:
+        """Record a converged step; snapshot, write, checkpoint and report as due."""
+        theta = rec["rotation"][-1] + result.size * args.dtheta
+        rec["rotation"].append(theta)
+        rec["step_size"].append(result.size * args.dtheta)
+        rec["step_reason"].append(choice.reason)
+        now = vane.soil_totals(prob.particles, msh, soil_cells)
         vane.append_large_rotation_step(rec, result, prob, now, start)
+        step = len(rec["torque"]) - 1
         run.log(
-            f"{formulation}: step {step:3d} θ = {rotation[step]:.4f} rad, T = {torque / T_lim:.4f}"
-            f" T_lim, Newton {result.iterations}, cuts {result.cuts}, crossed "
+            f"{formulation}: step {step:3d} θ = {theta:.4f} rad, T = "
+            f"{result.torques['blade'] / T_lim:.4f} T_lim, Newton {result.iterations}, cuts "
+            f"{result.cuts}, dθ {result.size * args.dtheta:.2e} ({choice.reason}), strain "
+            f"{result.strain_increment:.3f}, crossed "
             f"{result.particles_crossed}, empty children {int(now[2])}, ΔV/V "
             f"{rec['volume_change'][-1]:.1e}, {result.wall_time:.1f} s"
         )
-        snap = bool(pending) and rotation[step] >= pending[0] * (1 - 1e-9)
-        while pending and rotation[step] >= pending[0] * (1 - 1e-9):
+        last = theta >= total * (1 - 1e-9)
+        snap = bool(pending) and theta >= pending[0] * (1 - 1e-9)
+        while pending and theta >= pending[0] * (1 - 1e-9):
             pending.pop(0)
         if snap:
-            rec["snapshots"].append((rotation[step], vane.mid_height_slab(prob.particles)))
+            rec["snapshots"].append((theta, vane.mid_height_slab(prob.particles)))
         k = args.write_every
-        if writer and ((k > 0 and step % k == 0) or (k == 0 and snap) or step == len(increments)):
+        if writer and ((k > 0 and step % k == 0) or (k == 0 and snap) or last):
             writer.write(prob)
         rec["run_time"] = before + time.perf_counter() - t0
         rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
-        if run.checkpoint_due(step, len(increments)):
+        if run.checkpoint_due(step, step if last else -1):
             kept = {k: v for k, v in rec.items() if k != "snapshots"}
-            prob.checkpoint(run.checkpoint_folder(formulation), user_data={"record": kept})
+            prob.checkpoint(
+                run.checkpoint_folder(formulation),
+                user_data={"record": kept, "controller": steps.state()},
+            )
         if args.report_every and step % args.report_every == 0:
             report(records)  # a long run keeps what it has computed
+
+    try:
+        solve_to(
+            prob,
+            nominal_total,
+            steps,
+            start=rec["rotation"][-1] / args.dtheta,
+            callback=step_done,
+            progress=False,  # each step is logged
+        )
+    except ConvergenceError as err:
+        rec["failed"] = str(err)
+        run.log(f"{formulation}: step {len(rec['torque'])} failed: {err}")
 
 
 # %% [markdown]
@@ -226,18 +319,20 @@ def report(records: dict) -> None:
     if not run.rank0:
         return
     title = f"mesh {args.mesh}, integration {args.integration}"
+    rotation = np.array(max((r["rotation"] for r in records.values()), key=len))
     pictures = vane.large_rotation_figures(args.out, rotation, records, T_lim, title)
     plateau = {
-        f: vane.plateau_band(np.array(r["torque"]) / T_lim, rotation, args.plateau_from)
+        f: vane.plateau_band(np.array(r["torque"]) / T_lim, r["rotation"], args.plateau_from)
         for f, r in records.items()
     }
     each = ("torque", "particles_crossed", "lost_particles", "empty_children", "volume_change")
     each += ("mass_change", "newton_solves", "step_time", "cuts", "run_time", "particles")
-    each += ("failed",)
+    each += ("step_size", "step_reason", "failed")
     summary = {
         **parameters,
+        "steps": parameters["steps"] or len(rotation) - 1,
         "parents": msh.topology.index_map(3).size_global,
-        "rotation": rotation[: max(len(r["torque"]) for r in records.values())].tolist(),
+        "rotation": rotation.tolist(),
         "torque_limit_analytical": T_lim,
         "c_u": material.c_u,
         **{k: {f: r[k] for f, r in records.items()} for k in each},

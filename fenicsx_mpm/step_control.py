@@ -91,8 +91,8 @@ class AdaptiveSteps(StepController):
     After a converged step of size ``s`` with ``n`` Newton solves and largest child strain
     ``e`` (:attr:`~fenicsx_mpm.problem.StepResult.strain_increment`), the next size is
     ``s · min(f_n, f_e)`` clipped to ``[min_size, max_size]``, with
-    ``f_n = growth`` if ``n < target_solves``, ``1`` if ``n == target_solves``, else
-    ``max(shrink, target_solves / n)``; and ``f_e = 0.9 max_strain / e`` when that is the
+    ``f_n = growth`` if ``n < target_solves``, ``1`` if ``target_solves ≤ n ≤ max_solves``,
+    else ``max(shrink, target_solves / n)``; and ``f_e = 0.9 max_strain / e`` when that is the
     smaller (the strain of a step grows with its size, so the bound is kept without a
     failed attempt). A step that had to be cut continues from the size that converged.
 
@@ -101,14 +101,18 @@ class AdaptiveSteps(StepController):
         min_size: Smallest size proposed.
         max_size: Largest size proposed.
         target_solves: Newton solves per step aimed at.
+        max_solves: Newton solves per step above which the step shrinks (``None``:
+            ``target_solves``). Where the solves per step hardly fall with the step, as when
+            particles cross cells at every step, a band between the two keeps the step from
+            shrinking for nothing.
         max_strain: Bound on the children's strain per step (``None``: no bound).
         growth: Largest growth factor from one step to the next.
         shrink: Smallest factor when Newton needed too many solves.
 
     Raises:
         ValueError: For sizes that are not finite and > 0, ``min_size > max_size``,
-            ``growth ≤ 1``, ``shrink`` outside (0, 1), ``target_solves < 1`` or a
-            ``max_strain ≤ 0``.
+            ``growth ≤ 1``, ``shrink`` outside (0, 1), ``target_solves < 1``,
+            ``max_solves < target_solves`` or a ``max_strain ≤ 0``.
     """
 
     def __init__(
@@ -118,6 +122,7 @@ class AdaptiveSteps(StepController):
         min_size: float = 1e-3,
         max_size: float = np.inf,
         target_solves: int = 4,
+        max_solves: int | None = None,
         max_strain: float | None = None,
         growth: float = 1.5,
         shrink: float = 0.5,
@@ -137,10 +142,19 @@ class AdaptiveSteps(StepController):
             or (target_solves < 1)
         ):
             raise ValueError(f"AdaptiveSteps: target_solves must be ≥ 1, got {target_solves!r}")
+        if max_solves is None:
+            max_solves = target_solves
+        if isinstance(max_solves, bool) or int(max_solves) != max_solves:
+            raise ValueError(f"AdaptiveSteps: max_solves must be an integer, got {max_solves!r}")
+        if max_solves < target_solves:
+            raise ValueError(
+                f"AdaptiveSteps: max_solves must be ≥ target_solves, got {max_solves!r}"
+            )
         if max_strain is not None and not (is_finite_number(max_strain) and max_strain > 0):
             raise ValueError(f"AdaptiveSteps: max_strain must be > 0, got {max_strain!r}")
         self.min_size, self.max_size = float(min_size), float(max_size)
         self.target_solves, self.max_strain = int(target_solves), max_strain
+        self.max_solves = int(max_solves)
         self.growth, self.shrink = float(growth), float(shrink)
         self._next = StepChoice(self._clip(float(initial)), "initial")
 
@@ -165,7 +179,7 @@ class AdaptiveSteps(StepController):
         n = result.iterations
         if n < self.target_solves:
             factor, reason = self.growth, "grow"
-        elif n == self.target_solves:
+        elif n <= self.max_solves:
             factor, reason = 1.0, "keep"
         else:
             factor, reason = max(self.shrink, self.target_solves / n), "newton"

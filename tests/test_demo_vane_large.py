@@ -26,9 +26,11 @@ from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh
 
 DEMO = "demo_vane_large_rotation.py"
-# 24 steps: 8 small ones to the plateau, then growing to 2e-3 rad, to 0.03 rad; the
-# serial run checkpoints at its last step.
+# 24 steps of the hand-built schedule (a run on 2 ranks must give the same torques step by
+# step): 8 small ones to the plateau, then growing to 2e-3 rad, to 0.03 rad; the serial run
+# checkpoints at its last step.
 SHORT = ("--formulation", "Fbar", "--target", "0.03", "--no-xdmf", "--snapshots", "0.03")
+SHORT += ("--steps", "schedule")
 RULE = "children-degree-2"  # the demo's default
 # The paper's vane: r_v = H = 0.05 m, ρ_y = √3·10⁴ Pa, c_u = ρ_y / √2.
 T_LIM = 2.0 * np.pi * 0.05**2 * 0.05 * np.sqrt(3.0) * 1e4 / np.sqrt(2.0)
@@ -124,5 +126,13 @@ def test_tiny_mesh_keeps_converging_after_crossing(tmp_path):
     assert s["error"] is None
     assert s["rotation"][-1] >= 0.04 and sum(s["particles_crossed"]["Fbar"]) > 0
     assert set(s["pictures"]) == {"torque", "F", "Fbar"}
+    # The default: the solver chose F̄'s steps, and F took the same ones.
+    assert s["step_control"] == "adaptive" and s["step_reason"]["Fbar"][0] == "initial"
+    assert {"grow", "target"} <= set(s["step_reason"]["Fbar"])
+    assert s["step_size"]["F"] == s["step_size"]["Fbar"]
+    assert len(s["step_size"]["Fbar"]) == s["steps"] == len(s["torque"]["Fbar"]) - 1
+    np.testing.assert_allclose(np.cumsum(s["step_size"]["Fbar"]), s["rotation"][1:], rtol=1e-12)
+    assert s["rotation"][-1] == pytest.approx(0.04, rel=1e-9)  # landed on the target
+    assert max(s["step_size"]["Fbar"]) <= s["dtheta_max"] * (1 + 1e-12)
     # Locking: F is stiffer than F̄ at every step after the first.
     assert np.all(np.array(s["torque"]["F"][2:]) > np.array(s["torque"]["Fbar"][2:]))

@@ -21,7 +21,7 @@ from fenicsx_mpm import (
     fixed,
     prescribed_displacement,
 )
-from fenicsx_mpm.step_control import AdaptiveSteps, FixedSteps, solve_to
+from fenicsx_mpm.step_control import AdaptiveSteps, FixedSteps, StepChoice, solve_to
 
 L, DU = 2.0, 0.2  # the nominal step stretches the cube by 10 %
 
@@ -59,6 +59,33 @@ def test_adaptive_steps_reach_the_target_and_keep_the_strain_bound():
     np.testing.assert_allclose(prob.particles.F[:, 1, 1], 1.0 + 6.0 * DU / L, rtol=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("solves", "size", "reason"),
+    [
+        (3, 1.5, "grow"),
+        (4, 1.0, "keep"),
+        (8, 1.0, "keep"),
+        (10, 0.5, "newton"),
+        (16, 0.5, "newton"),
+    ],
+)
+def test_a_band_of_newton_solves_keeps_the_step(solves, size, reason):
+    """Between target_solves and max_solves the step is kept; above, it shrinks by
+    target_solves / n, at most by the shrink factor (the documented rule)."""
+    from types import SimpleNamespace
+
+    controller = AdaptiveSteps(initial=1.0, target_solves=4, max_solves=8, shrink=0.5)
+    controller.accept(SimpleNamespace(size=1.0, cuts=0, iterations=solves, strain_increment=0.0))
+    choice = controller.propose()
+    assert (choice.size, choice.reason) == (pytest.approx(size), reason)
+    if solves == 10:  # 4 / 10 = 0.4 is below the shrink factor 0.5
+        assert choice.size == 0.5
+    # Without max_solves the band is empty: one solve above the target shrinks the step.
+    alone = AdaptiveSteps(initial=1.0, target_solves=4)
+    alone.accept(SimpleNamespace(size=1.0, cuts=0, iterations=5, strain_increment=0.0))
+    assert alone.propose() == (StepChoice(0.8, "newton"))
+
+
 def test_a_schedule_and_a_step_size():
     prob = _stretch_problem()
     results = solve_to(prob, 1.0, FixedSteps([0.5, 0.25]), progress=False)
@@ -79,6 +106,7 @@ def test_a_schedule_and_a_step_size():
         ({"shrink": 1.0}, r"shrink must be in \(0, 1\)"),
         ({"target_solves": 0}, "target_solves must be ≥ 1"),
         ({"max_strain": -1.0}, "max_strain must be > 0"),
+        ({"target_solves": 4, "max_solves": 3}, "max_solves must be ≥ target_solves"),
     ],
 )
 def test_bad_controller_settings_are_refused(kwargs, match):
