@@ -19,7 +19,9 @@
 # the soil fills the mesh) integrates every child over its own volume (`demos/VANE.md` §7);
 # `--integration mixed` does so in the parents the soil fills and keeps the particles'
 # volumes where it does not (the same as `filled` here, where the soil fills the mesh).
-# Four particles per child (`children-degree-2`) leave few children empty as they stream.
+# One particle per child (`child-centroid`) is enough: the parents the streaming empties are
+# integrated with the state of the particles around them (`demos/VANE.md` §7);
+# `--rule children-degree-2` puts four in each.
 #
 # ```
 # python demos/demo_vane_large_rotation.py                  # small layered mesh to 0.5 rad
@@ -99,7 +101,7 @@ add("--max-strain", type=float, default=MAX_STRAIN,
 add("--plateau-from", type=float, default=1e-3, help="rotation the plateau is judged from")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
 add("--integration", choices=INTEGRATIONS, default="filled", help="how children are integrated")
-add("--rule", default="children-degree-2", help="particle rule (4 per child)")
+add("--rule", default="child-centroid", help="particle rule (1 per child)")
 add("--solver", choices=sorted(vane.SOLVERS), default="direct")
 add("--max-iterations", type=int, default=40, help="Newton iterations per attempt before a cut")
 add("--snapshots", default="0.01,0.1,0.25,0.5", help="rotations of the section pictures")

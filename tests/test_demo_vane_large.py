@@ -31,7 +31,7 @@ DEMO = "demo_vane_large_rotation.py"
 # checkpoints at its last step.
 SHORT = ("--formulation", "Fbar", "--target", "0.03", "--no-xdmf", "--snapshots", "0.03")
 SHORT += ("--steps", "schedule")
-RULE = "children-degree-2"  # the demo's default
+RULE = "child-centroid"  # the demo's default
 # The paper's vane: r_v = H = 0.05 m, ρ_y = √3·10⁴ Pa, c_u = ρ_y / √2.
 T_LIM = 2.0 * np.pi * 0.05**2 * 0.05 * np.sqrt(3.0) * 1e4 / np.sqrt(2.0)
 
