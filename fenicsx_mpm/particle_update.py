@@ -127,7 +127,10 @@ def update_particles(
 
     p.x, p.F = x_new, F_new
     p.be, p.tau, p.eps_p = state["be"], state["tau"], state["eps_p"]
-    p.volume = np.linalg.det(F_new) * p.volume0
+    # The volume follows the step's det ΔF̄, not det F: particles sheared at a rough wall
+    # for a long time carry an F stretched by 1e5 and more, whose determinant has no
+    # correct digit left (its singular values span 1e16), while ΔF̄ stays well conditioned.
+    p.volume = np.linalg.det(state["dFp"]) * p.volume
     if result is not None:
         p.cell, p.xi = np.asarray(result.cells, dtype=np.int32), np.asarray(result.xi)
         inside = p.cell >= 0

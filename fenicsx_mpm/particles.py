@@ -40,7 +40,8 @@ class ParticleSet:
     Attributes:
         x: Current positions, ``shape=(n, 3)``.
         volume0: Initial volumes, ``shape=(n,)``.
-        volume: Current volumes ``det(F) * volume0``, ``shape=(n,)``.
+        volume: Current volumes, ``det(F) * volume0`` (updated by each step's ``det ΔF̄``),
+            ``shape=(n,)``.
         mass: Masses, ``shape=(n,)``.
         F: Deformation gradients, ``shape=(n, 3, 3)``.
         be: Elastic left Cauchy–Green tensors bᵉ, ``shape=(n, 3, 3)``.
@@ -111,8 +112,12 @@ class ParticleSet:
 
     @property
     def J(self) -> np.ndarray:
-        """Volume ratios ``det(F)``, ``shape=(n,)``."""
-        return np.linalg.det(self.F)
+        """Volume ratios ``volume / volume0`` (``det F`` in exact arithmetic), ``shape=(n,)``.
+
+        The volume is updated by each step's ``det ΔF̄``, so the ratio stays exact where a
+        strongly stretched ``F`` has lost its determinant to round-off.
+        """
+        return self.volume / self.volume0
 
     def take(self, index: np.ndarray) -> "ParticleSet":
         """A new set with the rows ``index`` (a boolean mask or integer indices) of every array."""

@@ -115,7 +115,7 @@ def particle_errors(p: ParticleSet) -> list[str]:
         errors.append(f"strength must be > 0 (found {np.min(p.strength):g})")
     if np.any(p.mass < 0.0):
         errors.append(f"mass must be ≥ 0 (found {np.min(p.mass):g})")
-    if len(p) and np.any(p.J <= 0.0):
+    if len(p) and np.any(np.linalg.det(p.F) <= 0.0):
         errors.append("det F must be > 0 (an inverted deformation gradient)")
     if np.any((p.child < 0) | (p.child > 7)):
         errors.append("child must be in 0..7")

@@ -63,7 +63,7 @@ def particles_at(comm, step):
         tau=tau,
         eps_p=0.001 * gid * t,
     )
-    p.volume = p.J * p.volume0
+    p.volume = np.linalg.det(p.F) * p.volume0
     return p, sum(n_per_rank)
 
 

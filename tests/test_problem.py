@@ -24,7 +24,7 @@ from fenicsx_mpm.boundary import (
     prescribed_rotation,
     rotation_matrix,
 )
-from fenicsx_mpm.forms import iso_element
+from fenicsx_mpm.forms import displacement_space, iso_element
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
 from fenicsx_mpm.meshes import (
@@ -647,3 +647,38 @@ def test_line_search_keeps_newton_converging_at_a_thin_plastic_band():
     t_lim = 2 * np.pi * 0.05**3 * damped.materials[0].c_u
     # Below the limit torque and the elastic rigid-cylinder line (T/θ ≤ 6.8e4 N m/rad).
     assert 0.45 * t_lim < result.torques["blade"] < 0.5 * t_lim
+
+
+def test_volume_follows_the_steps_where_a_stretched_F_has_lost_its_determinant():
+    """A particle sheared at a rough wall for long carries an F with singular values 1e8 and
+    1e-8 (the T-bar's interface layer reached 3e5 and 3e-11): det F has no correct digit
+    left, and the volume computed from it went negative there. The volume must follow each
+    step's det ΔF̄ instead: a homogeneous stretch λ of an unstressed cube gives V = λ V₀
+    exactly (ν = 0: no lateral strain), whatever F was (the stress comes from bᵉ)."""
+    msh = dolfinx.mesh.create_box(
+        MPI.COMM_WORLD, [[0, 0, 0], [1, 1, 1]], [1, 1, 1], dolfinx.mesh.CellType.tetrahedron
+    )
+    V = displacement_space(msh)
+
+    def facets(i, value):
+        return dolfinx.mesh.locate_entities_boundary(msh, 2, lambda x: np.isclose(x[i], value))
+
+    bcs = [fixed(V, facets(i, 0.0), components=[i], name=f"r{i}") for i in range(3)]
+    bcs.append(prescribed_displacement(V, facets(1, 1.0), [0, 0.1, 0], components=[1], name="top"))
+    p = create_particles(msh, "child-centroid")
+    c, s = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    F = (
+        R
+        @ np.diag([1e8, 1e-8, 1.0])
+        @ R.T
+        @ np.array([[1.0, 0.7, 0.0], [0, 1.0, 0.0], [0, 0, 1.0]])
+    )
+    p.F = np.broadcast_to(F, (len(p), 3, 3)).copy()  # det F = 1 exactly, not in floating point
+    for formulation in ("F", "Fbar"):
+        prob = MPMProblem(msh, p.copy(), HenckyElastic(E=100.0, nu=0.0), V=V, bcs=bcs,
+                          formulation=formulation, mesh_motion="follow")  # fmt: skip
+        prob.solve_step()
+        q = prob.particles
+        assert np.allclose(q.volume, 1.1 * q.volume0, rtol=1e-12, atol=0.0)
+        assert np.allclose(q.J, 1.1, rtol=1e-12, atol=0.0)
