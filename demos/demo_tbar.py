@@ -26,7 +26,7 @@
 # ```
 # python demos/demo_tbar.py                      # default mesh, 2 D of travel
 # mpiexec -n 2 python demos/demo_tbar.py         # the same on two ranks
-# python demos/demo_tbar.py --paper              # the finer mesh
+# python demos/demo_tbar.py --paper              # the finer mesh, steps of 0.01 D
 # ```
 #
 # Outputs in `--out`: `summary.json`, `tbar_N.png` (N against travel; eps_p around the
@@ -74,9 +74,9 @@ add("--c-u", type=float, default=1.0, help="undrained shear strength c_u = ρ_y 
 add("--E", type=float, default=500.0, help="Young's modulus as a multiple of c_u")
 add("--nu", type=float, default=0.49, help="Poisson's ratio")
 add("--travel", type=float, default=2.0, help="distance dragged, in D")
-add("--step", type=float, default=0.02, help="advance per load step, in D")
-add("--early-step", type=float, default=0.02, help="advance per step up to --early-travel")
-add("--early-travel", type=float, default=0.1, help="travel taken in early steps, in D")
+add("--step", type=float, help="advance per load step, in D (0.02; 0.01 with --paper)")
+add("--early-step", type=float, help="step up to --early-travel (0.02; 0.005 with --paper)")
+add("--early-travel", type=float, help="travel in early steps, in D (0.1; 0.05 with --paper)")
 add("--slab", type=float, default=TBAR_DEFAULTS["half_width"], help="w: |x - x_c| ≤ w moves")
 add("--plateau-from", type=float, default=0.5, help="travel from which N is judged, in D")
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
@@ -86,11 +86,17 @@ add("--max-iterations", type=int, default=25, help="Newton iterations per attemp
 add("--write-every", type=int, default=0, help="XDMF every k steps (0: first and last)")
 add("--no-xdmf", action="store_true", help="write no XDMF files")
 add("--out", type=Path, default=Path("out/tbar"))
-add("--paper", action="store_true", help="the finer mesh ('paper')")
+add("--paper", action="store_true", help="the finer mesh ('paper') and steps of 0.01 D")
 add_checkpoint_arguments(parser, "run")
 args = parser.parse_args()
 if args.paper:
     args.mesh = "paper"
+# Steps: the paper mesh's first layer of children is half as thick, so it takes half the step
+# (a step shearing that layer by about 0.7 lowers N by a step error of its own; see README).
+STEPS = {"step": (0.02, 0.01), "early_step": (0.02, 0.005), "early_travel": (0.1, 0.05)}
+for key, (default, paper) in STEPS.items():
+    if getattr(args, key) is None:
+        setattr(args, key, paper if args.paper else default)
 comm = MPI.COMM_WORLD
 run = DemoRun(comm, args.out)
 form = args.formulation
