@@ -40,6 +40,7 @@ import dolfinx.fem
 import ufl
 
 from fenicsx_mpm.subdivision import child_quadrature
+from fenicsx_mpm.tangent_kernel import tangent_form
 
 __all__ = [
     "ACTIVE",
@@ -119,11 +120,19 @@ class StepForms:
     dF_expr: dolfinx.fem.Expression
     Fg_expr: dolfinx.fem.Expression
 
-    def create(self, name: str, active_cells: np.ndarray) -> dolfinx.fem.Form:
-        """A DOLFINx form of the compiled form ``name`` integrated over ``active_cells`` only."""
+    def create(
+        self, name: str, active_cells: np.ndarray, *, ffcx: bool = False
+    ) -> dolfinx.fem.Form:
+        """A DOLFINx form of the compiled form ``name`` integrated over ``active_cells`` only.
+
+        The tangent is the child-by-child numba kernel of :mod:`fenicsx_mpm.tangent_kernel`
+        (the same matrix, a third of the time); ``ffcx=True`` gives FFCx's form of it.
+        """
         compiled, spaces = self.compiled[name]
-        coefficients = {f: f for f in (self.P, self.A, self.c, self.beta, self.w)}
         cells = np.asarray(active_cells, dtype=np.int32)
+        if name == "tangent" and not ffcx:
+            return tangent_form(self.V, self.A, cells)
+        coefficients = {f: f for f in (self.P, self.A, self.c, self.beta, self.w)}
         return dolfinx.fem.create_form(
             compiled,
             spaces,
