@@ -22,7 +22,8 @@ are those of an anisotropic linear problem:
   the patch weighted by the particle volume W_e they hold): ``C = ∫ c : G θ_t``
   (= ∂R/∂ΔJ̄), ``B = ∫ β : H θ`` (the linearised weighted sum Σ W ΔJ tr(ΔF⁻¹ dΔF)) and
   ``D = ∫ w θ`` (the patch weight, w = W/|child|₀) on the DG0 space θ of the parents;
-  the tangent is K + C D⁻¹ B.
+  the tangent is K + C D⁻¹ B, assembled in one pass by the numba kernel of
+  :mod:`fenicsx_mpm.tangent_kernel` (the UFL forms of K, C, B and D are its reference).
 
 Only the kinematics ΔF (and Fg, once per step) are compiled expressions of Δu and Ug.
 Compared with forms that do the kinematics per quadrature point, these kernels cost
@@ -125,13 +126,16 @@ class StepForms:
     ) -> dolfinx.fem.Form:
         """A DOLFINx form of the compiled form ``name`` integrated over ``active_cells`` only.
 
-        The tangent is the child-by-child numba kernel of :mod:`fenicsx_mpm.tangent_kernel`
-        (the same matrix, a third of the time); ``ffcx=True`` gives FFCx's form of it.
+        The tangent is the child-by-child numba kernel of :mod:`fenicsx_mpm.tangent_kernel`,
+        for F̄ with the condensed patch term: K + C D⁻¹ B in one form. ``ffcx=True`` gives
+        FFCx's form of K alone (C, B and D are the forms ``coupling``, ``patch_gradient``
+        and ``patch_weight``).
         """
         compiled, spaces = self.compiled[name]
         cells = np.asarray(active_cells, dtype=np.int32)
         if name == "tangent" and not ffcx:
-            return tangent_form(self.V, self.A, cells)
+            fbar = (self.c, self.beta, self.w) if self.fbar else None
+            return tangent_form(self.V, self.A, cells, fbar)
         coefficients = {f: f for f in (self.P, self.A, self.c, self.beta, self.w)}
         return dolfinx.fem.create_form(
             compiled,

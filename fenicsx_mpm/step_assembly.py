@@ -205,7 +205,8 @@ class StepSystem:
         if self.num_virtual == 0:  # the particles' own volumes, in child order
             held = self.sums(np.ones((len(p), 1)), p.volume[order])[:, 0].copy()
         self.weight = np.where(self._fill_slot, volume, held)
-        self.compiled = {name: forms.create(name, self.cells) for name in forms.compiled}
+        # The tangent form includes F̄'s condensed term (fenicsx_mpm.tangent_kernel).
+        self.compiled = {name: forms.create(name, self.cells) for name in ("residual", "tangent")}
         self.free, self.active = self._free_dofs(constrained_owned)
         self.is_free = PETSc.IS().createGeneral(
             (imap.local_range[0] * 3 + self.free).astype(PETSc.IntType), comm=self.comm
@@ -222,15 +223,6 @@ class StepSystem:
         self._held = self.weight > 0
         _set_quadrature(forms.w, self.cells, self.weight[:, None] / self.vol_child)
         self.K = dolfinx.fem.petsc.create_matrix(self.compiled["tangent"])
-        self._fbar_blocks = None
-        if forms.fbar:
-            C = dolfinx.fem.petsc.create_matrix(self.compiled["coupling"])
-            B = dolfinx.fem.petsc.create_matrix(self.compiled["patch_gradient"])
-            D = dolfinx.fem.petsc.assemble_vector(self.compiled["patch_weight"])  # Σ W, fixed
-            D.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            with D.localForm() as d:
-                d.array[:] = np.divide(1.0, d.array, out=np.zeros_like(d.array), where=d.array != 0)
-            self._fbar_blocks = [C, B, D, None]
         self._x, self._y = self.K.createVecs()
         self._dF = None  # ΔF at the children for the current Δu, if already computed
         self.update: dict = {}
@@ -343,22 +335,10 @@ class StepSystem:
                 c, beta = self._fbar_densities(A)
                 _set_quadrature(sf.c, self.cells, c.reshape(-1, 9))
                 _set_quadrature(sf.beta, self.cells, beta.reshape(-1, 9))
-        with t.measure("tangent_assembly"):
+        with t.measure("tangent_assembly"):  # for F̄ with its condensed term C D⁻¹ B
             self.K.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(self.K, self.compiled["tangent"])
             self.K.assemble()
-        if self._fbar_blocks is not None:
-            with t.measure("fbar_condensation"):
-                C, B, Dinv, CDB = self._fbar_blocks
-                for M, name in ((C, "coupling"), (B, "patch_gradient")):
-                    M.zeroEntries()
-                    dolfinx.fem.petsc.assemble_matrix(M, self.compiled[name])
-                    M.assemble()
-                C.diagonalScale(R=Dinv)
-                # The product's pattern is that of the step: computed once, refilled after.
-                CDB = C.matMult(B) if CDB is None else C.matMult(B, result=CDB)
-                self._fbar_blocks[3] = CDB
-                self.K.axpy(1.0, CDB, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
 
     def residual_norms(self) -> tuple[float, float]:
         """Out-of-balance norm on the free DOFs: absolute, and relative to the force level.
@@ -403,8 +383,6 @@ class StepSystem:
     def destroy(self) -> None:
         """Free the PETSc objects of the step."""
         objs = [self.K, self.is_free, self._x, self._y]
-        if self._fbar_blocks is not None:
-            objs += [m for m in self._fbar_blocks if m is not None]
         for obj in objs:
             if obj is not None:
                 obj.destroy()

@@ -18,9 +18,9 @@ class Timings(defaultdict):
     cells, free DOFs, forms and the matrix of a (sub)step), ``kinematics`` (ΔF at the
     children and the F̄ patch average), ``constitutive`` (return map and its tangent),
     ``child_sums`` (particle sums per child), ``tangent_moduli`` (their per-child moduli Â
-    and F̄ densities), ``residual_assembly``, ``tangent_assembly``,
-    ``fbar_condensation``, ``solve`` (the free-DOF sub-matrix refill and the KSP),
-    ``particle_update`` (reactions, positions, state), ``search``, ``migration`` and
+    and F̄ densities), ``residual_assembly``, ``tangent_assembly`` (for F̄ with its
+    condensed patch term, in the same kernel), ``solve`` (the free-DOF sub-matrix refill
+    and the KSP), ``particle_update`` (reactions, positions, state), ``search``, ``migration`` and
     ``step`` (the whole load step).
     """
 
