@@ -47,6 +47,13 @@ Run from the top of the source tree::
     python bench/newton.py --quick --solver both --out out/newton_solvers.json  # MUMPS, GAMG
     python bench/newton.py --out out/newton.json                    # paper scale: layered,
     mpiexec -n 2 python bench/newton.py --out out/newton_np2.json   # 24 steps, F̄ and F
+    mpiexec -n 2 python bench/newton.py --large-rotation --out out/newton_large_np2.json
+
+``--large-rotation`` is the large-rotation demo's set-up (``demo_vane_large_rotation.py
+--steps schedule``): filled integration, 4 steps of ``--dtheta``, 4 of twice that, then
+each 1.5 times the last up to ``--dtheta-max`` (2e-3 rad), to ``--target`` (0.06 rad);
+particles cross cells at every step from about 0.01 rad on, and the plateau is taken from
+0.02 rad. Each step also records ``particles_crossed``.
 
 Timings are wall-clock seconds (the maximum over ranks) on a possibly shared machine:
 other jobs show in them, so only ratios measured within one run are meaningful. The load
@@ -152,6 +159,23 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument(
         "--quick", action="store_true", help="layered-small, 8 steps (4 of --dtheta)"
     )
+    parser.add_argument(
+        "--large-rotation",
+        action="store_true",
+        help="the large-rotation demo's set-up: filled integration, the hand-built schedule "
+        "(4 steps of --dtheta, 4 of twice that, then growing by 1.5 to --dtheta-max) to "
+        "--target, particles crossing; the plateau from 0.02 rad",
+    )
+    parser.add_argument("--target", type=float, default=0.06, help="large rotation: total (rad)")
+    parser.add_argument(
+        "--dtheta-max", type=float, default=2e-3, help="large rotation: largest step (rad)"
+    )
+    parser.add_argument(
+        "--integration",
+        choices=["particles", "filled", "mixed"],
+        default=None,
+        help="particles (filled with --large-rotation)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="JSON file of the results")
     parser.add_argument("--mesh", default=None, help="vane mesh (layered-small / layered)")
     parser.add_argument("--steps", type=int, default=None, help="load steps (8 / 24)")
@@ -181,12 +205,23 @@ def parse_args() -> argparse.Namespace:
         "--fe-repeats", type=int, default=3, help="FE solves per timing block (first: warm-up)"
     )
     args = parser.parse_args()
+    if args.large_rotation:
+        args.mesh = args.mesh or "layered-small"
+        args.integration = args.integration or "filled"
+        if args.plateau_after == 3e-4:
+            args.plateau_after = 0.02  # particles cross cells at every step from 0.01 rad on
+        increments = [args.dtheta] * 4 + [2 * args.dtheta] * 4
+        while sum(increments) < args.target * (1 - 1e-12):
+            increments.append(min(increments[-1] * 1.5, args.dtheta_max))
+        args.steps, args.late_after, args.increments = len(increments), len(increments), increments
+    args.integration = args.integration or "particles"
     defaults = ("layered-small", 8, 4) if args.quick else ("layered", 24, 6)
     for name, value in zip(("mesh", "steps", "late_after"), defaults, strict=True):
         if getattr(args, name) is None:
             setattr(args, name, value)
     if args.out is None:
-        args.out = Path("out/newton_quick.json" if args.quick else "out/newton.json")
+        name = "newton_large" if args.large_rotation else "newton_quick" if args.quick else "newton"
+        args.out = Path(f"out/{name}.json")
     if args.steps < 1 or not (args.dtheta > 0 and args.dtheta_late > 0):
         parser.error("--steps must be ≥ 1 and the rotations > 0")
     if args.fe_repeats < 2:
@@ -431,6 +466,8 @@ def run_mpm(mesh, formulation, solver, args, increments, T_lim, fe, fe_u, plain)
         petsc_options_prefix=f"bench_{formulation}_{solver}_",
         max_iterations=args.max_iterations,
         predictor=args.predictor,
+        integration=args.integration,
+        on_lost="drop",  # counted (none is lost in these runs)
     )
     V = prob.V
 
@@ -489,6 +526,7 @@ def run_mpm(mesh, formulation, solver, args, increments, T_lim, fe, fe_u, plain)
             "cuts": result.cuts,
             "attempts": len(result.attempts),
             "ksp_iterations": prob.linear_solver.ksp_iterations - ksp_its0,
+            "particles_crossed": result.particles_crossed,
             "free_dofs": clock.free_dofs,
             "wall_s": wall,
             "wall_per_solve_s": wall / max(solves, 1),
@@ -631,7 +669,10 @@ def summary_table(results: dict) -> None:
 def main() -> None:
     args = parse_args()
     facts = machine_facts()
-    increments = vane.increments(args.steps, args.dtheta, args.dtheta_late, args.late_after)
+    if args.large_rotation:
+        increments = np.array(args.increments)
+    else:
+        increments = vane.increments(args.steps, args.dtheta, args.dtheta_late, args.late_after)
     solvers = ["direct", "iterative"] if args.solver == "both" else [args.solver]
     formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulation]
     material = HenckyVonMises(E=E, nu=NU, rho_y=RHO_Y)
@@ -661,6 +702,8 @@ def main() -> None:
         "dtheta_late": args.dtheta_late,
         "increments": increments.tolist(),
         "plateau_after": args.plateau_after,
+        "large_rotation": args.large_rotation,
+        "integration": args.integration,
         "max_iterations": args.max_iterations,
         "E": E,
         "nu": NU,
