@@ -12,6 +12,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+from cube_stretch import cube_stretch_setup
 
 import dolfinx
 import dolfinx.fem.petsc
@@ -24,7 +25,7 @@ from fenicsx_mpm.boundary import (
     prescribed_rotation,
     rotation_matrix,
 )
-from fenicsx_mpm.forms import displacement_space, iso_element
+from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.materials import HenckyElastic, HenckyVonMises, LinearElastic
 from fenicsx_mpm.meshes import (
@@ -655,16 +656,7 @@ def test_volume_follows_the_steps_where_a_stretched_F_has_lost_its_determinant()
     left, and the volume computed from it went negative there. The volume must follow each
     step's det ΔF̄ instead: a homogeneous stretch λ of an unstressed cube gives V = λ V₀
     exactly (ν = 0: no lateral strain), whatever F was (the stress comes from bᵉ)."""
-    msh = dolfinx.mesh.create_box(
-        MPI.COMM_WORLD, [[0, 0, 0], [1, 1, 1]], [1, 1, 1], dolfinx.mesh.CellType.tetrahedron
-    )
-    V = displacement_space(msh)
-
-    def facets(i, value):
-        return dolfinx.mesh.locate_entities_boundary(msh, 2, lambda x: np.isclose(x[i], value))
-
-    bcs = [fixed(V, facets(i, 0.0), components=[i], name=f"r{i}") for i in range(3)]
-    bcs.append(prescribed_displacement(V, facets(1, 1.0), [0, 0.1, 0], components=[1], name="top"))
+    msh, V, bcs = cube_stretch_setup(1.0, 0.1)
     p = create_particles(msh, "child-centroid")
     c, s = np.cos(0.3), np.sin(0.3)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

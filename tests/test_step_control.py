@@ -6,20 +6,14 @@ spectral norm of a step's ΔF − I is Δλ / λ. So the final state is known wh
 controller takes, and the strain bound can be checked step by step.
 """
 
-from mpi4py import MPI
-
 import numpy as np
 import pytest
-
-import dolfinx
+from cube_stretch import cube_stretch_setup
 
 from fenicsx_mpm import (
     HenckyElastic,
     MPMProblem,
     create_particles,
-    displacement_space,
-    fixed,
-    prescribed_displacement,
 )
 from fenicsx_mpm.step_control import AdaptiveSteps, FixedSteps, StepChoice, solve_to
 
@@ -27,16 +21,7 @@ L, DU = 2.0, 0.2  # the nominal step stretches the cube by 10 %
 
 
 def _stretch_problem():
-    msh = dolfinx.mesh.create_box(
-        MPI.COMM_WORLD, [[0, 0, 0], [L] * 3], [1, 1, 1], dolfinx.mesh.CellType.tetrahedron
-    )
-    V = displacement_space(msh)
-
-    def facets(i, value):
-        return dolfinx.mesh.locate_entities_boundary(msh, 2, lambda x: np.isclose(x[i], value))
-
-    bcs = [fixed(V, facets(i, 0.0), components=[i], name=f"r{i}") for i in range(3)]
-    bcs.append(prescribed_displacement(V, facets(1, L), [0, DU, 0], components=[1], name="top"))
+    msh, V, bcs = cube_stretch_setup(L, DU)
     p = create_particles(msh, "child-centroid")
     return MPMProblem(msh, p, HenckyElastic(E=100.0, nu=0.0), V=V, bcs=bcs, mesh_motion="follow")
 

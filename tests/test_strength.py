@@ -5,22 +5,11 @@ material of yield strength s ρ_y; the homogeneous stretch of a cube whose parti
 half the strength yields at half the stress (τ₂₂ = √(3/2) ρ_y / 2 after yield).
 """
 
-from mpi4py import MPI
-
 import numpy as np
 import pytest
+from cube_stretch import cube_stretch_setup
 
-import dolfinx
-
-from fenicsx_mpm import (
-    HenckyVonMises,
-    LinearElastic,
-    MPMProblem,
-    create_particles,
-    displacement_space,
-    fixed,
-    prescribed_displacement,
-)
+from fenicsx_mpm import HenckyVonMises, LinearElastic, MPMProblem, create_particles
 
 E, RHO_Y = 1e3, 400.0
 
@@ -44,16 +33,7 @@ def test_per_particle_strength_equals_scaled_materials():
 
 
 def _cube_stretch(material, strength):
-    msh = dolfinx.mesh.create_box(
-        MPI.COMM_WORLD, [[0, 0, 0], [2.0] * 3], [1, 1, 1], dolfinx.mesh.CellType.tetrahedron
-    )
-    V = displacement_space(msh)
-
-    def facets(i, value):
-        return dolfinx.mesh.locate_entities_boundary(msh, 2, lambda x: np.isclose(x[i], value))
-
-    bcs = [fixed(V, facets(i, 0.0), components=[i], name=f"r{i}") for i in range(3)]
-    bcs.append(prescribed_displacement(V, facets(1, 2.0), [0, 0.4, 0], components=[1], name="top"))
+    msh, V, bcs = cube_stretch_setup(2.0, 0.4)
     p = create_particles(msh, "child-centroid")
     p.strength[:] = strength
     return MPMProblem(msh, p, material, V=V, bcs=bcs, mesh_motion="follow")
