@@ -222,10 +222,10 @@ totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particl
 # below 10 %, the largest being at the corners of the helix's end faces, up to
 # `--dtheta`), and every step records the torque and vertical force, total and by part,
 # beside the analytical estimate at the current depth. On the small mesh the torque levels
-# off from about 0.012 rad on, 25 % above the estimate (a coarse band at the helix
-# faces). With mixed integration (the default) the run goes on to 0.06 rad in 4 Newton
-# solves per step; with standard integration Newton stalled at 0.039 rad. The default
-# stops at 0.03 rad to stay short.
+# off from about 0.012 rad on, 21 % above the estimate (a coarse band at the helix
+# faces). With mixed integration (the default) the run goes on to 0.2 rad in 4 Newton
+# solves per step (5.4 min on 2 ranks), the downward force still rising; with standard
+# integration Newton stalled at 0.039 rad. The default stops at 0.03 rad to stay short.
 
 # %%
 keys = ("rotation", "depth", "torque", "vertical_force", "torque_estimate")

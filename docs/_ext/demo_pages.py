@@ -36,9 +36,17 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
         (
             "tbar_N.png",
             "Resistance factor N = F/(c_u D L) of the rough T-bar against travel on the default "
-            "mesh (h = 0.1 D at the cylinder), with 11.94 ± 3 % and 9.14; the run stopped at "
-            "0.72 D",
-            "`mpiexec -n 2 python demos/demo_tbar.py --max-iterations 15 --checkpoint-every 5`",
+            "mesh (h = 0.1 D at the cylinder), with 11.94 ± 3 % and 9.14, and the particles' "
+            "plastic strain around the cylinder after 2 D",
+            "`mpiexec -n 2 python demos/demo_tbar.py --no-xdmf`",
+        ),
+    ],
+    "demo_screw_pile": [
+        (
+            "screw_pile_forces.png",
+            "Torque and downward force of the one-helix pile against tip depth and rotation, "
+            "by part, with the analytical estimate (small mesh, AR = 1, to 0.2 rad)",
+            "`mpiexec -n 2 python demos/demo_screw_pile.py --rotation 0.2 --no-xdmf`",
         ),
     ],
     "demo_uniaxial_stretch": [
@@ -104,9 +112,9 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
         ),
         (
             "vane_large_paper_torque.png",
-            "Paper scale (365 568 particles) to 0.155 rad",
+            "Paper scale (91 392 particles, one per child) to 0.286 rad, stopped for time",
             "`mpiexec -n 2 python demos/demo_vane_large_rotation.py --paper --formulation Fbar "
-            "--checkpoint-every 10 --report-every 5`",
+            "--no-xdmf --checkpoint-every 50`",
         ),
     ],
 }
