@@ -81,6 +81,21 @@ def test_estimate_is_the_analytical_decomposition():
     assert est["helix_terms"]["helix_0"]["faces_force"] == pytest.approx(2 * cu * p * (R - rs))
 
 
+def test_estimate_of_a_disc_turned_in_place_is_the_limit_torque():
+    """p = 0, AR = 0: the disc's faces and rim, c_u (4π/3)(R³ − r_s³) + 2π R² t c_u (no
+    leading edge: the disc is closed), the whole shaft 2π r_s² L c_u, and no axial force."""
+    g = PILE_MESHES["small"].replace(pitch=0.0)
+    cu = 1.5
+    est = pile.estimates(g, pile.Soil(c_u=cu), pile.Installation(0.1, 0.01, advance_ratio=0.0))
+    rs, R, t = g.shaft_radius, g.helix_radius, g.plate_thickness
+    disc = cu * (4 * math.pi / 3) * (R**3 - rs**3) + 2 * math.pi * R**2 * t * cu
+    assert est["torque_parts"]["helix_0"] == pytest.approx(disc, rel=1e-12)
+    L = g.embedment - g.tip_height
+    assert est["torque_parts"]["shaft"] == pytest.approx(2 * math.pi * rs**2 * L * cu, rel=1e-12)
+    assert est["vertical_force_parts"]["helix_0"] == 0.0
+    assert est["vertical_force_parts"]["shaft"] == pytest.approx(0.0, abs=1e-15)
+
+
 @pytest.mark.serial
 def test_short_installation(tmp_path):
     _, s = run_demo(

@@ -392,7 +392,9 @@ def estimates(
         faces_t = a * 2 * (2 * math.pi / 3) * cu * (R**3 - rs**3)
         faces_f = a * 2 * cu * p * (R - rs)
         rim_t = a * 2 * math.pi * R**2 * t * cu
-        edge = N_EDGE * cu * t * (R - rs)
+        # A helix's leading edge (its radial end face) bears; a flat disc (p = 0) is a
+        # closed annulus with no edge.
+        edge = N_EDGE * cu * t * (R - rs) if p > 0 else 0.0
         terms[f"helix_{k}"] = {
             "faces_torque": faces_t,
             "faces_force": faces_f,
