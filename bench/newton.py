@@ -8,8 +8,8 @@ Newton solves, residual evaluations (line-search trials included), evaluations p
 step cuts, the predictor, the torque and T/T_lim (T_lim = 2π r_v² H c_u), the wall time,
 and the time per Newton solve split into the parts of ``MPMProblem.timings`` (setup,
 kinematics, constitutive, child_sums, tangent_moduli, residual_assembly,
-tangent_assembly, fbar_condensation, solve, particle_update, search, migration; ``search``
-is inside ``particle_update``) with ``solve`` split further into the free-DOF sub-matrix
+tangent_assembly (F̄'s condensation included), solve, particle_update, search, migration;
+``search`` is inside ``particle_update``) with ``solve`` split further into the free-DOF sub-matrix
 refill (``set_operator``) and the KSP itself (``ksp``: setup, i.e. the factorisation or
 the GAMG hierarchy, and solve). Averages are taken over the plateau steps: those ending
 past ``--plateau-after`` rad (3e-4), where the torque is at its limit (the steps are
@@ -111,7 +111,6 @@ PARTS = (
     "tangent_moduli",
     "residual_assembly",
     "tangent_assembly",
-    "fbar_condensation",
     "solve",
     "particle_update",
     "search",
@@ -129,7 +128,6 @@ TABLE_PARTS = (  # columns of the per-solve split printed per step (ms)
     ("moduli", "tangent_moduli"),
     ("res", "residual_assembly"),
     ("tan", "tangent_assembly"),
-    ("fbar", "fbar_condensation"),
     ("subK", "set_operator"),
     ("ksp", "ksp"),
     ("upd", "particle_update"),

@@ -131,11 +131,11 @@ class StepForms:
         FFCx's form of K alone (C, B and D are the forms ``coupling``, ``patch_gradient``
         and ``patch_weight``).
         """
-        compiled, spaces = self.compiled[name]
         cells = np.asarray(active_cells, dtype=np.int32)
         if name == "tangent" and not ffcx:
             fbar = (self.c, self.beta, self.w) if self.fbar else None
             return tangent_form(self.V, self.A, cells, fbar)
+        compiled, spaces = self.compiled[name]
         coefficients = {f: f for f in (self.P, self.A, self.c, self.beta, self.w)}
         return dolfinx.fem.create_form(
             compiled,
