@@ -18,6 +18,7 @@
 # python demos/demo_screw_pile.py                      # the committed small mesh, AR = 1
 # mpiexec -n 2 python demos/demo_screw_pile.py         # the same on two ranks
 # python demos/demo_screw_pile.py --pitch 0 --advance-ratio 0   # a disc turned in place
+# python demos/demo_screw_pile.py --helices 0 --advance-per-rev 0.63   # a plain shaft, 45°
 # python demos/demo_screw_pile.py --paper              # the fine mesh (meshed with gmsh)
 # ```
 #
@@ -50,7 +51,12 @@ from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_argumen
 from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.io import write_json
 from fenicsx_mpm.migration import LostParticlesError
-from fenicsx_mpm.pile_mesh import PILE_MESHES, create_pile_mesh, load_pile_mesh
+from fenicsx_mpm.pile_mesh import (
+    PILE_MESHES,
+    create_pile_mesh,
+    load_pile_mesh,
+    mesh_file_geometry,
+)
 from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
 from fenicsx_mpm.scenes import pile
 from fenicsx_mpm.step_control import AdaptiveSteps, solve_to
@@ -59,14 +65,20 @@ from fenicsx_mpm.step_control import AdaptiveSteps, solve_to
 parser = argparse.ArgumentParser(description="Screw-pile installation in undrained clay.")
 add = parser.add_argument
 base = PILE_MESHES["small"]
-add("--shaft-radius", type=float, default=base.shaft_radius)
-add("--helix-radius", type=float, default=base.helix_radius)
-add("--helix-thickness", type=float, default=base.plate_thickness)
-add("--pitch", type=float, default=base.pitch, help="0: a flat disc")
-add("--helices", type=int, default=base.num_helices)
-add("--helix-spacing", type=float, default=base.helix_spacing)
-add("--embedment", type=float, default=base.embedment, help="depth of the tip")
-add("--tip", choices=["flat", "cone"], default=base.tip)
+# The geometry's options default to the mesh's own: a named mesh's, or, for an XDMF file,
+# the geometry recorded beside it by meshes/pile.py.
+add("--shaft-radius", type=float, help=f"default {base.shaft_radius}")
+add("--helix-radius", type=float, help=f"default {base.helix_radius}")
+add("--helix-thickness", type=float, help=f"default {base.plate_thickness}")
+add("--pitch", type=float, help=f"0: a flat disc (default {base.pitch})")
+add(
+    "--helices",
+    type=int,
+    help=f"0: a plain shaft, with --advance-per-rev (default {base.num_helices})",
+)
+add("--helix-spacing", type=float, help=f"default {base.helix_spacing}")
+add("--embedment", type=float, help=f"depth of the tip (default {base.embedment})")
+add("--tip", choices=["flat", "cone"], help=f"default {base.tip}")
 add("--advance-ratio", type=float, default=1.0, help="advance per revolution / pitch")
 add("--advance-per-rev", type=float, default=None, help="advance per revolution (overrides AR)")
 add("--rotation", type=float, default=0.03, help="total rotation (rad)")
@@ -78,10 +90,20 @@ add("--nu", type=float, default=0.49)
 add("--unit-weight", type=float, default=0.0)
 add("--K0", type=float, default=1.0, help="earth pressure coefficient at rest")
 add("--alpha", type=float, default=1.0, help="adhesion factor of the interface layer")
-add("--mesh", default="small", help="small, fine, or an XDMF file (the default geometry)")
+add(
+    "--mesh",
+    default="small",
+    help="small, fine, or an XDMF file (its geometry from the JSON beside it, by meshes/pile.py)",
+)
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
 add("--integration", choices=INTEGRATIONS, default="mixed", help="mixed: the ground is free")
 add("--rule", default="child-centroid")
+add(
+    "--probe-after",
+    type=int,
+    default=0,
+    help="try a larger step after this many kept steps in a row (0: never)",
+)
 add("--max-compression", type=float, default=0.5)
 add("--fixed-ground", action="store_true", help="fix the ground surface (a check of depth)")
 add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: first, last)")
@@ -102,31 +124,35 @@ run = DemoRun(comm, args.out)
 errors = ArgumentErrors()
 named = args.mesh in PILE_MESHES
 geometry = soil = installation = None
-changes = {
-    "shaft_radius": args.shaft_radius,
-    "helix_radius": args.helix_radius,
-    "plate_thickness": args.helix_thickness,
-    "pitch": args.pitch,
-    "num_helices": args.helices,
-    "helix_spacing": args.helix_spacing,
-    "embedment": args.embedment,
-    "tip": args.tip,
-}
 flags = {
-    "shaft_radius": "--shaft-radius",
-    "helix_radius": "--helix-radius",
-    "plate_thickness": "--helix-thickness",
-    "pitch": "--pitch",
-    "num_helices": "--helices",
-    "helix_spacing": "--helix-spacing",
-    "embedment": "--embedment",
-    "tip": "--tip",
+    "shaft_radius": ("--shaft-radius", args.shaft_radius),
+    "helix_radius": ("--helix-radius", args.helix_radius),
+    "plate_thickness": ("--helix-thickness", args.helix_thickness),
+    "pitch": ("--pitch", args.pitch),
+    "num_helices": ("--helices", args.helices),
+    "helix_spacing": ("--helix-spacing", args.helix_spacing),
+    "embedment": ("--embedment", args.embedment),
+    "tip": ("--tip", args.tip),
 }
+changes = {name: value for name, (_, value) in flags.items() if value is not None}
+mesh_geometry = None  # the geometry a mesh file records, if it does
+if not named:
+    try:
+        mesh_geometry = mesh_file_geometry(args.mesh)
+    except ValueError as err:
+        errors.append(f"--mesh: {err}")
+if mesh_geometry is not None:
+    # The mesh is made: an option may repeat its geometry but not contradict it.
+    for name, value in changes.items():
+        if value != getattr(mesh_geometry, name):
+            errors.append(f"{flags[name][0]}: {value!r}, but the mesh {args.mesh} was made "
+                          f"with {name} = {getattr(mesh_geometry, name)!r}")  # fmt: skip
 try:
-    geometry = (PILE_MESHES[args.mesh] if named else base).replace(**changes)
+    start_from = mesh_geometry or (PILE_MESHES[args.mesh] if named else base)
+    geometry = start_from.replace(**changes)
 except ValueError as err:
     name = str(err).split(":")[1].split("=")[0].strip() if ":" in str(err) else ""
-    errors.append(f"{flags.get(name, name)}: {err}")
+    errors.append(f"{flags.get(name, (name,))[0]}: {err}")
 try:
     soil = pile.Soil(args.c_u, args.cu_gradient, args.E, args.nu, args.unit_weight, args.K0,
                      args.alpha)  # fmt: skip
@@ -137,6 +163,9 @@ try:
                                      args.advance_per_rev)  # fmt: skip
 except ValueError as err:
     errors.append(str(err))
+if geometry is not None and geometry.num_helices == 0 and args.advance_per_rev is None:
+    errors.append("--advance-per-rev: a plain shaft (--helices 0) has no pitch for "
+                  "--advance-ratio; give its advance per revolution")  # fmt: skip
 if geometry is not None and soil is not None and installation is not None:
     try:
         pile.check_installation(geometry, soil, installation, args.max_compression)
@@ -146,6 +175,7 @@ errors.rule("--rule", args.rule)
 errors.need(0.0 < args.max_compression < 1.0, "--max-compression", "in (0, 1)",
             args.max_compression)  # fmt: skip
 errors.at_least("--write-every", args.write_every, 0)
+errors.at_least("--probe-after", args.probe_after, 0)
 errors.restart_folder(args.restart)
 parameters = {
     "mesh": str(args.mesh),
@@ -154,12 +184,14 @@ parameters = {
     "integration": args.integration,
     "rule": args.rule,
     "geometry": None if geometry is None else asdict(geometry),
+    "geometry_source": "mesh" if named or mesh_geometry is not None else "command line",
     "soil": None if soil is None else asdict(soil),
     "advance_ratio": args.advance_ratio,
     "advance_per_rev": args.advance_per_rev,
     "rotation_total": args.rotation,
     "dtheta": args.dtheta,
     "fixed_ground": args.fixed_ground,
+    "probe_after": args.probe_after,
 }
 
 
@@ -234,7 +266,7 @@ keys += ("newton_solves", "cuts", "step_size", "step_reason", "step_time")
 rec = {k: [] for k in keys} | {"torque_parts": {}, "vertical_force_parts": {}}
 rec.update(failed=None, run_time=0.0)
 controller = AdaptiveSteps(initial=0.25, min_size=1e-3, max_size=1.0, target_solves=5,
-                           max_strain=0.1)  # fmt: skip
+                           max_strain=0.1, probe_after=args.probe_after or None)  # fmt: skip
 start = 0.0
 if "pile" in restarts:
     data = prob.restore(run.restart_folder("pile"))

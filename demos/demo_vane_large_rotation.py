@@ -47,9 +47,9 @@
 # `step_time`† (per step), `cuts`†, `run_time`†, `pictures`†, `particles`†, `failed`†,
 # `error`, the parameters (`mesh`, `parents`, `rule`, `integration`, `solver`, `ranks`,
 # `target`, `dtheta`, `dtheta_max`, `growth`, `steps` (the steps taken), `step_control`,
-# `dtheta_min`, `target_solves`, `max_solves`, `max_strain`), `step_size`† and
+# `dtheta_min`, `target_solves`, `max_solves`, `max_strain`, `probe_after`), `step_size`† and
 # `step_reason`† (each step's rotation and why it has it: `initial`, `grow`, `keep`,
-# `newton`, `strain`, `cut`, `max`, `min`, `target`, or `schedule`), `restarted_from`† and
+# `probe`, `newton`, `strain`, `cut`, `max`, `min`, `target`, or `schedule`), `restarted_from`† and
 # `checkpoints`†. A failed run exits with status 1 and one line on stderr, and still writes
 # summary.json with the steps that converged.
 
@@ -96,6 +96,12 @@ add("--dtheta-max", type=float, default=DTHETA_MAX, help="largest rotation per s
 add("--dtheta-min", type=float, default=1e-5, help="adaptive: smallest rotation per step")
 add("--target-solves", type=int, default=TARGET_SOLVES, help="adaptive: Newton solves aimed at")
 add("--max-solves", type=int, default=MAX_SOLVES, help="adaptive: more solves shrink the step")
+add(
+    "--probe-after",
+    type=int,
+    default=0,
+    help="adaptive: try a larger step after this many kept steps in a row (0: never)",
+)
 add("--max-strain", type=float, default=MAX_STRAIN,
     help="adaptive: bound on the children's strain per step (0: none)")  # fmt: skip
 add("--plateau-from", type=float, default=1e-3, help="rotation the plateau is judged from")
@@ -132,6 +138,7 @@ errors.need(args.dtheta_min <= args.dtheta_max, "--dtheta-min", "≤ --dtheta-ma
 errors.need(args.max_strain >= 0.0, "--max-strain", "≥ 0", args.max_strain)
 errors.at_least("--target-solves", args.target_solves, 1)
 errors.at_least("--max-solves", args.max_solves, args.target_solves)
+errors.at_least("--probe-after", args.probe_after, 0)
 errors.at_least("--rise-steps", args.rise_steps, 0)
 errors.at_least("--plateau-steps", args.plateau_steps, 0)
 errors.at_least("--max-iterations", args.max_iterations, 1)
@@ -153,7 +160,7 @@ if args.steps == "schedule":
 else:
     increments, total = [], args.target
 keys = ("rule", "integration", "solver", "target", "dtheta", "dtheta_max", "growth")
-keys += ("steps", "dtheta_min", "target_solves", "max_solves", "max_strain")
+keys += ("steps", "dtheta_min", "target_solves", "max_solves", "max_strain", "probe_after")
 parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
 parameters["step_control"] = parameters.pop("steps")
 parameters["steps"] = len(increments) if increments else None  # adaptive: the steps taken
@@ -178,6 +185,7 @@ def controller(steps_of_first: list[float] | None) -> StepController:
         max_solves=args.max_solves,
         max_strain=args.max_strain or None,
         growth=args.growth,
+        probe_after=args.probe_after or None,
     )
 
 

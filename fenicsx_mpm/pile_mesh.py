@@ -29,6 +29,7 @@ flat annular disc.
 """
 
 import itertools
+import json
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -66,6 +67,7 @@ __all__ = [
     "check_zone_planes",
     "create_pile_mesh",
     "load_pile_mesh",
+    "mesh_file_geometry",
     "straddling_cells",
 ]
 
@@ -124,7 +126,7 @@ class PileGeometry:
         tip: ``"flat"`` (the shaft ends in a disc) or ``"cone"``.
         cone_angle: Full apex angle of the conical tip in degrees (``0 < angle < 180``); the
             cone is ``r_s / tan(angle / 2)`` high.
-        num_helices: Number of helical plates (≥ 1).
+        num_helices: Number of helical plates (``0``: a plain shaft with its tip).
         helix_radius: ``R``, outer radius of the plates.
         plate_thickness: ``t``, vertical thickness of the plates.
         pitch: ``p``, rise of a plate over its one turn (``0``: a flat disc; else ``p > t``).
@@ -139,7 +141,7 @@ class PileGeometry:
         air_height: Height of the air layer above the ground.
         zone_below: Distance of the lower zone plane ``z_a`` below the tip's lowest point.
         zone_above: Distance of the upper zone plane ``z_b`` above the top of the highest
-            plate (in the soil or in the air).
+            plate, or of the tip for a plain shaft (in the soil or in the air).
         size_helix: Element size at the plate edges.
         size_shaft: Element size at the shaft and the tip.
         size_far: Element size far from the pile.
@@ -192,19 +194,23 @@ class PileGeometry:
             elif f.name == "pitch":
                 if value < 0:
                     self._refuse("pitch", "must be ≥ 0 (0 is a flat disc)")
+            elif f.name == "num_helices":
+                if value != int(value) or value < 0:
+                    self._refuse("num_helices", "must be an integer ≥ 0 (0: a plain shaft)")
             elif not value > 0:
                 self._refuse(f.name, "must be positive")
-        if self.num_helices != int(self.num_helices):
-            self._refuse("num_helices", "must be an integer ≥ 1")
         if not self.cone_angle < 180.0:
             self._refuse("cone_angle", "must be below 180 degrees")
-        if not self.helix_radius > self.shaft_radius:
+        if not self.shaft_radius < self.soil_radius:
+            self._refuse("shaft_radius", f"the shaft is wider than the soil ({self.soil_radius})")
+        plates = self.num_helices > 0  # a plain shaft's plate dimensions are unused
+        if plates and not self.helix_radius > self.shaft_radius:
             self._refuse("helix_radius", f"must exceed shaft_radius = {self.shaft_radius}")
-        if not self.helix_radius < self.soil_radius:
+        if plates and not self.helix_radius < self.soil_radius:
             self._refuse("helix_radius", f"the helix is wider than the soil ({self.soil_radius})")
-        if self.pitch > 0 and not self.pitch > self.plate_thickness:
+        if plates and self.pitch > 0 and not self.pitch > self.plate_thickness:
             self._refuse("pitch", f"must exceed plate_thickness = {self.plate_thickness} (or be 0)")
-        if not self.helix_offset > self.tip_height:
+        if self.num_helices > 0 and not self.helix_offset > self.tip_height:
             self._refuse(
                 "helix_offset", f"the lowest helix overlaps the tip ({self.tip_height:.6g} high)"
             )
@@ -217,7 +223,8 @@ class PileGeometry:
         if not self.helix_top < 0.0:
             self._refuse(
                 "embedment",
-                f"the top helix reaches z = {self.helix_top:.6g}, above the ground z = 0",
+                f"the {'top helix' if self.num_helices else 'tip'} reaches z = "
+                f"{self.helix_top:.6g}, above the ground z = 0",
             )
         margin = self.size_helix  # the zone planes must not make slivers of cells
         z_a, z_b = self.zone_planes()
@@ -264,7 +271,9 @@ class PileGeometry:
 
     @property
     def helix_top(self) -> float:
-        """Level of the highest point of the highest plate."""
+        """Level of the highest point of the highest plate (a plain shaft: the tip's top)."""
+        if not self.num_helices:
+            return self.z_tip + self.tip_height
         return self.helix_bottoms()[-1] + self.pitch + self.plate_thickness
 
     def zone_planes(self) -> tuple[float, float]:
@@ -338,6 +347,8 @@ def _add_pile(gmsh, g: PileGeometry) -> list[tuple[int, int]]:
         parts.extend(d for d in swept if d[0] == 3)
         occ.remove([(2, profile)], recursive=True)
         occ.remove([(1, wire)], recursive=True)
+    if not parts:  # a plain shaft with a flat tip
+        return [(3, shaft)]
     pile, _ = occ.fuse([(3, shaft)], parts)
     if len(pile) != 1:
         raise RuntimeError(f"pile mesh: the OCC fuse gave {len(pile)} volumes, expected 1")
@@ -432,6 +443,8 @@ def _build_pile_model(gmsh, g: PileGeometry) -> None:
         ("CurvesList", edges, g.size_helix, 2 * math.pi * g.helix_radius),
         ("SurfacesList", pile_surfaces, g.size_shaft, max(span, 2 * math.pi * g.shaft_radius)),
     ):
+        if not entities:  # a plain shaft has no plate edges
+            continue
         distance = field.add("Distance")
         field.setNumbers(distance, kind, entities)
         field.setNumber(distance, "Sampling", math.ceil(2 * reach / size))
@@ -609,6 +622,32 @@ def cell_quality(msh: dolfinx.mesh.Mesh) -> dict[str, float]:
         "mean_aspect_ratio": comm.allreduce(float(aspect.sum()), op=MPI.SUM) / num,
         "num_cells": num,
     }
+
+
+def mesh_file_geometry(path: str | Path) -> "PileGeometry | None":
+    """The geometry a mesh file was made for, from the JSON ``meshes/pile.py`` writes beside it.
+
+    Returns:
+        The :class:`PileGeometry` recorded in ``<path>.json``, or ``None`` if there is no
+        such file or it records no geometry (a mesh made some other way).
+
+    Raises:
+        ValueError: If the JSON is unreadable or its geometry is not a valid pile.
+    """
+    side = Path(path).with_suffix(".json")
+    if not side.is_file():
+        return None
+    try:
+        record = json.loads(side.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{str(side)!r} is not readable JSON ({err})") from err
+    if not isinstance(record, dict) or not isinstance(record.get("geometry"), dict):
+        return None
+    known = {f.name for f in fields(PileGeometry)}
+    unknown = sorted(set(record["geometry"]) - known)
+    if unknown:
+        raise ValueError(f"{str(side)!r} records unknown geometry fields {unknown}")
+    return PileGeometry(**record["geometry"])
 
 
 def load_pile_mesh(

@@ -10,7 +10,9 @@ trimmed to land on it.
 * :class:`AdaptiveSteps`: grows the step while Newton converges in few solves and the
   children's strain per step stays under a bound, and shrinks it, before a step fails,
   when either is exceeded; after a step that had to be cut it continues from the size
-  that converged. Every choice is recorded with its reason.
+  that converged. Optionally it tries a larger step after a run of steps whose solves sat
+  in the band (where they hardly depend on the step, a step once shrunk would otherwise
+  stay small). Every choice is recorded with its reason.
 """
 
 from abc import ABC, abstractmethod
@@ -31,9 +33,9 @@ class StepChoice:
     Attributes:
         size: The size, in nominal load steps.
         reason: ``"initial"``, ``"schedule"``, ``"grow"`` (few Newton solves), ``"keep"``,
-            ``"newton"`` (too many solves), ``"strain"`` (the strain bound), ``"cut"`` (the
-            last step was cut), ``"max"``/``"min"`` (a bound), ``"target"`` (trimmed to
-            land on the target).
+            ``"probe"`` (larger after a run of kept steps), ``"newton"`` (too many solves),
+            ``"strain"`` (the strain bound), ``"cut"`` (the last step was cut),
+            ``"max"``/``"min"`` (a bound), ``"target"`` (trimmed to land on the target).
     """
 
     size: float
@@ -96,6 +98,13 @@ class AdaptiveSteps(StepController):
     smaller (the strain of a step grows with its size, so the bound is kept without a
     failed attempt). A step that had to be cut continues from the size that converged.
 
+    With ``probe_after = k``, after ``k`` kept steps in a row the next is ``growth`` times
+    larger (``"probe"``). Where particles cross cells at every step Newton's solves hardly
+    fall with the step, so a step shrunk once for a hard step would otherwise be kept small
+    for the rest of the run. A probe that needs more than ``max_solves`` shrinks as any step
+    does, and the next probe waits twice as long (up to ``64 k`` steps); a probe that stays
+    in the band or below resets the wait to ``k``.
+
     Args:
         initial: Size of the first step.
         min_size: Smallest size proposed.
@@ -108,11 +117,13 @@ class AdaptiveSteps(StepController):
         max_strain: Bound on the children's strain per step (``None``: no bound).
         growth: Largest growth factor from one step to the next.
         shrink: Smallest factor when Newton needed too many solves.
+        probe_after: Kept steps in a row after which a larger step is tried (``None``:
+            never).
 
     Raises:
         ValueError: For sizes that are not finite and > 0, ``min_size > max_size``,
             ``growth ≤ 1``, ``shrink`` outside (0, 1), ``target_solves < 1``,
-            ``max_solves < target_solves`` or a ``max_strain ≤ 0``.
+            ``max_solves < target_solves``, a ``max_strain ≤ 0`` or ``probe_after < 1``.
     """
 
     def __init__(
@@ -126,6 +137,7 @@ class AdaptiveSteps(StepController):
         max_strain: float | None = None,
         growth: float = 1.5,
         shrink: float = 0.5,
+        probe_after: int | None = None,
     ):
         for name, value in (("initial", initial), ("min_size", min_size)):
             if not (is_finite_number(value) and value > 0):
@@ -152,6 +164,13 @@ class AdaptiveSteps(StepController):
             )
         if max_strain is not None and not (is_finite_number(max_strain) and max_strain > 0):
             raise ValueError(f"AdaptiveSteps: max_strain must be > 0, got {max_strain!r}")
+        if probe_after is not None and (
+            isinstance(probe_after, bool) or int(probe_after) != probe_after or probe_after < 1
+        ):
+            raise ValueError(f"AdaptiveSteps: probe_after must be ≥ 1, got {probe_after!r}")
+        self.probe_after = None if probe_after is None else int(probe_after)
+        self._wait = self.probe_after  # kept steps before the next probe
+        self._kept = 0  # kept steps in a row
         self.min_size, self.max_size = float(min_size), float(max_size)
         self.target_solves, self.max_strain = int(target_solves), max_strain
         self.max_solves = int(max_solves)
@@ -165,15 +184,21 @@ class AdaptiveSteps(StepController):
         return self._next
 
     def state(self) -> dict:  # noqa: D102
-        return {"size": self._next.size, "reason": self._next.reason}
+        return {"size": self._next.size, "reason": self._next.reason, "kept": self._kept,
+                "wait": self._wait}  # fmt: skip
 
     def set_state(self, state: dict) -> None:  # noqa: D102
         self._next = StepChoice(float(state["size"]), str(state["reason"]))
+        self._kept = int(state.get("kept", 0))
+        self._wait = state.get("wait", self.probe_after)
 
     def accept(self, result) -> None:  # noqa: D102
         size = result.size
+        probed = getattr(getattr(result, "choice", None), "reason", None) == "probe"
         if result.cuts:
             converged = [a.fraction for a in result.attempts if a.converged]
+            self._after_probe(probed, worked=False)
+            self._kept = 0
             self._next = StepChoice(self._clip(min(converged)), "cut")
             return
         n = result.iterations
@@ -183,6 +208,11 @@ class AdaptiveSteps(StepController):
             factor, reason = 1.0, "keep"
         else:
             factor, reason = max(self.shrink, self.target_solves / n), "newton"
+        self._after_probe(probed, worked=n <= self.max_solves)
+        # The run of kept steps starts after a probe (at the probe's size).
+        self._kept = self._kept + 1 if reason == "keep" and not probed else 0
+        if reason == "keep" and self._wait is not None and self._kept >= self._wait:
+            factor, reason, self._kept = self.growth, "probe", 0
         if self.max_strain is not None and result.strain_increment > 0.0:
             bound = 0.9 * self.max_strain / result.strain_increment
             if bound < factor:
@@ -192,6 +222,11 @@ class AdaptiveSteps(StepController):
         if clipped != wanted:
             reason = "max" if clipped < wanted else "min"
         self._next = StepChoice(clipped, reason)
+
+    def _after_probe(self, probed: bool, worked: bool) -> None:
+        """Back off after a probe that needed too many solves; reset after one that did not."""
+        if probed and self.probe_after is not None:
+            self._wait = self.probe_after if worked else min(2 * self._wait, 64 * self.probe_after)
 
 
 def solve_to(

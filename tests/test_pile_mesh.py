@@ -42,6 +42,7 @@ from fenicsx_mpm.pile_mesh import (
     check_zone_planes,
     create_pile_mesh,
     load_pile_mesh,
+    mesh_file_geometry,
     straddling_cells,
 )
 
@@ -75,7 +76,14 @@ def two_helices():
     return geometry, *create_pile_mesh(MPI.COMM_WORLD, geometry)
 
 
-MESHES = ["small", "disc", "two_helices"]
+@pytest.fixture(scope="module")
+def plain_shaft():
+    """A plain shaft with a flat tip (no helix)."""
+    geometry = PileGeometry(tip="flat", num_helices=0, **COARSE)
+    return geometry, *create_pile_mesh(MPI.COMM_WORLD, geometry)
+
+
+MESHES = ["small", "disc", "two_helices", "plain_shaft"]
 
 
 def total(value) -> float:
@@ -311,7 +319,10 @@ def test_zone_planes_on_facets(case, request):
     g, msh, _, facet_tags = request.getfixturevalue(case)
     z_a, z_b = g.zone_planes()
     assert z_a == pytest.approx(-g.embedment - g.zone_below, abs=1e-15)
-    top = g.helix_bottoms()[-1] + g.pitch + g.plate_thickness
+    if g.num_helices:
+        top = g.helix_bottoms()[-1] + g.pitch + g.plate_thickness
+    else:  # a plain shaft: above its tip
+        top = -g.embedment + (0.0 if g.tip == "flat" else g.shaft_radius)  # 90° cone
     assert z_b == pytest.approx(top + g.zone_above, abs=1e-15)
     check_zone_planes(msh, (z_a, z_b, 0.0))
     for z in (z_a, z_b, 0.0):
@@ -402,7 +413,8 @@ BAD_GEOMETRY = [
     ({"size_shaft": float("nan")}, "size_shaft", "finite"),
     ({"num_helices": 2, "helix_spacing": 0.1}, "helix_spacing", "overlap"),
     ({"num_helices": 1.5}, "num_helices", "integer"),
-    ({"num_helices": 0}, "num_helices", "positive"),
+    ({"num_helices": -1}, "num_helices", "integer ≥ 0"),
+    ({"num_helices": 0, "shaft_radius": 1.0}, "shaft_radius", "wider than the soil"),
     ({"helix_offset": 0.05}, "helix_offset", "overlaps the tip"),
     ({"tip": "flat", "helix_offset": 0.0}, "helix_offset", "positive"),
     ({"tip": "round"}, "tip", "'flat' or 'cone'"),
@@ -469,3 +481,18 @@ def test_missing_named_mesh_is_explained(monkeypatch, mpi_tmp_path):
     dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags)
     air = math.pi * (coarse.soil_radius**2 - coarse.shaft_radius**2) * coarse.air_height
     assert integrate(msh, 1.0 * dx(PILE_AIR)) == pytest.approx(air, rel=0.05)
+
+
+@pytest.mark.serial
+def test_mesh_file_geometry_is_read_from_the_json_beside_the_mesh(tmp_path):
+    path = tmp_path / "disc.xdmf"
+    assert mesh_file_geometry(path) is None  # no JSON: a mesh made some other way
+    made = PILE_MESHES["small"].replace(pitch=0.0, size_helix=0.0125)
+    path.with_suffix(".json").write_text(json.dumps({"geometry": asdict(made)}))
+    assert mesh_file_geometry(path) == made
+    path.with_suffix(".json").write_text(json.dumps({"geometry": {"pitch": 0.0, "spin": 1}}))
+    with pytest.raises(ValueError, match=r"unknown geometry fields \['spin'\]"):
+        mesh_file_geometry(path)
+    path.with_suffix(".json").write_text("{")
+    with pytest.raises(ValueError, match="is not readable JSON"):
+        mesh_file_geometry(path)

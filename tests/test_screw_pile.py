@@ -8,8 +8,10 @@ incompressible soil keeps its volume. The estimate is checked against the formul
 analytical decomposition written out here.
 """
 
+import json
 import math
 import re
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -27,12 +29,27 @@ DEMO = "demo_screw_pile.py"
     [
         (["--helix-radius", "2.0"], "--helix-radius.*wider than the soil"),
         (["--advance-ratio", "40", "--rotation", "6.3"], "squeeze the compressing zone"),
+        (["--helices", "0"], "--advance-per-rev: a plain shaft"),
     ],
 )
 def test_demo_refuses_bad_input_before_any_work(tmp_path, args, match):
     proc, summary = run_demo(DEMO, tmp_path, *args, status=1, timeout=120)
     assert "demo_screw_pile.py: error:" in proc.stderr
     assert re.search(match, summary["error"]), summary["error"]
+    assert summary["torque"] == []
+
+
+@pytest.mark.serial
+def test_demo_refuses_options_that_contradict_the_mesh_file(tmp_path):
+    # The mesh file's JSON records a flat disc; --pitch 0.1 contradicts it. The refusal comes
+    # from the JSON alone, before the mesh is read.
+    disc = PILE_MESHES["small"].replace(pitch=0.0)
+    mesh = tmp_path / "disc.xdmf"
+    mesh.with_suffix(".json").write_text(json.dumps({"geometry": asdict(disc)}))
+    _, summary = run_demo(DEMO, tmp_path, "--mesh", str(mesh), "--pitch", "0.1", status=1,
+                             timeout=120)  # fmt: skip
+    assert re.search(r"--pitch: 0\.1, but the mesh .*disc\.xdmf was made with pitch = 0\.0",
+                     summary["error"]), summary["error"]  # fmt: skip
     assert summary["torque"] == []
 
 

@@ -71,6 +71,36 @@ def test_a_band_of_newton_solves_keeps_the_step(solves, size, reason):
     assert alone.propose() == (StepChoice(0.8, "newton"))
 
 
+def test_probes_grow_a_kept_step_and_back_off_when_they_cost_solves():
+    """With probe_after = 3, three kept steps in a row are followed by a step growth times
+    larger; a probe that needs too many solves shrinks and doubles the wait, one that stays
+    in the band resets it (the documented rule, step by step)."""
+    from types import SimpleNamespace
+
+    controller = AdaptiveSteps(initial=1.0, target_solves=4, max_solves=8, probe_after=3)
+
+    def step(solves):
+        choice = controller.propose()
+        result = SimpleNamespace(size=choice.size, cuts=0, iterations=solves,
+                                 strain_increment=0.0, choice=choice)  # fmt: skip
+        controller.accept(result)
+        return controller.propose()
+
+    assert [step(6) for _ in range(3)] == [StepChoice(1.0, "keep")] * 2 + [StepChoice(1.5, "probe")]
+    assert step(10) == StepChoice(0.75, "newton")  # the probe cost solves: shrink, wait 6
+    kept = [step(6).reason for _ in range(6)]
+    assert kept == ["keep"] * 5 + ["probe"]
+    saved = controller.state()
+    assert step(7) == StepChoice(1.125, "keep")  # the probe held: the wait is 3 again
+    assert [step(7).reason for _ in range(3)] == ["keep", "keep", "probe"]
+    # A restarted controller continues the same way.
+    again = AdaptiveSteps(initial=1.0, target_solves=4, max_solves=8, probe_after=3)
+    again.set_state(saved)
+    assert again.propose() == StepChoice(1.125, "probe")
+    with pytest.raises(ValueError, match="probe_after must be ≥ 1"):
+        AdaptiveSteps(probe_after=0)
+
+
 def test_a_schedule_and_a_step_size():
     prob = _stretch_problem()
     results = solve_to(prob, 1.0, FixedSteps([0.5, 0.25]), progress=False)

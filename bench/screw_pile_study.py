@@ -1,0 +1,209 @@
+"""Screw-pile runs: the study of installation and the known answers on refined meshes.
+
+    python bench/screw_pile_study.py --group study         # AR, pitch and α (~50 min)
+    python bench/screw_pile_study.py --group convergence   # disc, helix, shaft on 3 meshes
+    python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
+
+Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
+``RUNS/<name>``; a run whose ``summary.json`` is already there is read, not run again
+(``--rerun`` runs it anyway). The refined meshes are made by ``meshes/pile.py`` into
+``RUNS/meshes``. Writes ``bench/results/screw_pile_<group>.json`` (per run: the command,
+the mesh's parents and particles, the run time, the Newton solves, and the torque and
+downward force, total and by part, at a few rotations and at the end) and the figure
+``bench/figures/screw_pile_<group>.png``.
+"""
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PYTHON = Path(sys.executable)
+MPIEXEC = PYTHON.parent / "mpiexec"
+DEMO = ROOT / "demos" / "demo_screw_pile.py"
+SHAFT_45 = ["--helices", "0", "--advance-per-rev", f"{2 * math.pi * 0.1:.10f}"]
+"""A plain shaft (r_s = 0.1) advanced one circumference per turn: a helix angle of 45°."""
+
+# Refined meshes: (name, meshes/pile.py settings).
+MESHES = {
+    "disc_fine": ["pitch=0", "size_helix=0.0125", "size_shaft=0.035"],
+    "disc_finer": ["pitch=0", "size_helix=0.00625", "size_shaft=0.0175"],
+    "helix_fine": ["size_helix=0.0125", "size_shaft=0.035"],
+    "helix_finer": ["size_helix=0.00625", "size_shaft=0.0175"],
+    "shaft_fine": ["num_helices=0", "size_shaft=0.035"],
+    "shaft_finer": ["num_helices=0", "size_shaft=0.0175"],
+}
+
+# Runs: name -> (demo arguments, mesh of MESHES or None for the demo's own).
+GROUPS = {
+    "study": {
+        "p0.1_AR0.5": (["--advance-ratio", "0.5", "--rotation", "0.2"], None),
+        "p0.1_AR1": (["--advance-ratio", "1", "--rotation", "0.2"], None),
+        "p0.1_AR1.5": (["--advance-ratio", "1.5", "--rotation", "0.2"], None),
+        "p0.2_AR0.5": (["--pitch", "0.2", "--advance-ratio", "0.5", "--rotation", "0.2"], None),
+        "p0.2_AR1": (["--pitch", "0.2", "--advance-ratio", "1", "--rotation", "0.2"], None),
+        "p0.2_AR1.5": (["--pitch", "0.2", "--advance-ratio", "1.5", "--rotation", "0.2"], None),
+        "p0.1_AR1_alpha0.5": (["--alpha", "0.5", "--rotation", "0.2"], None),
+        "p0.1_AR0_turned": (["--advance-ratio", "0", "--rotation", "0.03"], None),
+    },
+    "convergence": {
+        "disc_small": (["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"], None),
+        "disc_fine": (["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"], "disc_fine"),
+        "disc_finer": (
+            ["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"],
+            "disc_finer",
+        ),
+        "helix_small": (["--rotation", "0.03"], None),
+        "helix_fine": (["--rotation", "0.03"], "helix_fine"),
+        "helix_finer": (["--rotation", "0.02"], "helix_finer"),
+        "shaft_small": ([*SHAFT_45, "--rotation", "0.03"], None),
+        "shaft_fine": ([*SHAFT_45, "--rotation", "0.03"], "shaft_fine"),
+        "shaft_finer": ([*SHAFT_45, "--rotation", "0.03"], "shaft_finer"),
+    },
+}
+ROTATIONS = (0.01, 0.02, 0.03, 0.1, 0.2)
+
+
+def make_mesh(name: str, folder: Path) -> Path:
+    """The refined mesh ``name`` (made once)."""
+    path = folder / f"{name}.xdmf"
+    if not path.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        settings = [arg for s in MESHES[name] for arg in ("--set", s)]
+        subprocess.run(
+            [str(PYTHON), str(ROOT / "meshes" / "pile.py"), *settings, "--out", str(path)],
+            check=True,
+            capture_output=True,
+        )
+    return path
+
+
+def run(name: str, args: list[str], mesh: Path | None, folder: Path, ranks: int, rerun: bool):
+    """The summary of one run (run now unless it is there)."""
+    out = folder / name
+    cmd = [str(MPIEXEC), "-n", str(ranks), str(PYTHON), str(DEMO), *args, "--no-xdmf"]
+    if mesh is not None:
+        cmd += ["--mesh", str(mesh)]
+    cmd += ["--out", str(out)]
+    if rerun or not (out / "summary.json").exists():
+        start = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        print(f"{name}: {time.perf_counter() - start:.0f} s, status {proc.returncode}", flush=True)
+    summary = json.loads((out / "summary.json").read_text())
+    return summary, cmd
+
+
+def at(values: list[float], rotations: list[float], target: float) -> float:
+    """The value at the step closest to ``target``."""
+    k = min(range(len(rotations)), key=lambda i: abs(rotations[i] - target))
+    return values[k]
+
+
+def digest(summary: dict, cmd: list[str]) -> dict:
+    """What the report quotes of a run."""
+    rot = summary["rotation"]
+    points = [r for r in ROTATIONS if rot and r <= rot[-1] + 1e-9]
+    solves = summary["newton_solves"]
+    row = {
+        "command": " ".join(Path(c).name if i < 3 else c for i, c in enumerate(cmd)),
+        "parents": summary["parents"],
+        "particles": summary["particles"],
+        "steps": len(rot),
+        "run_time_s": round(summary["run_time"], 1),
+        "newton_solves_per_step": round(sum(solves) / max(len(solves), 1), 2),
+        "cuts": sum(summary["cuts"]),
+        "lost_particles": summary["lost_particles"][-1] if rot else None,
+        "volume_change": summary["volume_change"][-1] if rot else None,
+        "error": summary["error"],
+        "steady": summary["steady"],
+        "estimate_parts": summary.get("estimate_parts"),
+        "at": {},
+    }
+    for r in points:
+        row["at"][f"{r:g}"] = {
+            "rotation": at(rot, rot, r),
+            "depth": at(summary["depth"], rot, r),
+            "torque": at(summary["torque"], rot, r),
+            "vertical_force": at(summary["vertical_force"], rot, r),
+            "torque_parts": {k: at(v, rot, r) for k, v in summary["torque_parts"].items()},
+            "vertical_force_parts": {
+                k: at(v, rot, r) for k, v in summary["vertical_force_parts"].items()
+            },
+        }
+    row["series"] = {
+        k: summary[k] for k in ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
+    }
+    row["series"]["helix_force"] = summary["vertical_force_parts"].get("helix_0")
+    return row
+
+
+def figure(group: str, rows: dict, path: Path) -> None:
+    """Torque and downward force against the tip's depth, and against rotation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
+    for name, row in rows.items():
+        s = row["series"]
+        style = "--" if "p0.2" in name else "-"
+        axes[0, 0].plot(s["depth"], s["torque"], style, label=name)
+        axes[0, 1].plot(s["depth"], s["vertical_force"], style, label=name)
+        axes[1, 0].plot(s["rotation"], s["vertical_force"], style, label=name)
+        if s["helix_force"] is not None:
+            axes[1, 1].plot(s["rotation"], s["helix_force"], style, label=name)
+    labels = (
+        ("tip depth", "driving torque"),
+        ("tip depth", "downward force (total)"),
+        ("rotation (rad)", "downward force (total)"),
+        ("rotation (rad)", "downward force on the helix"),
+    )
+    for ax, (xlabel, ylabel) in zip(axes.ravel(), labels, strict=True):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.axhline(0.0, color="grey", lw=0.5)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"screw pile, {group}: c_u = 1, E = 500, ν = 0.49, F̄, mixed integration")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--group", choices=sorted(GROUPS), required=True)
+    parser.add_argument("--ranks", type=int, default=2)
+    parser.add_argument("--runs", type=Path, default=ROOT / "out" / "screw_pile_study")
+    parser.add_argument("--only", default="", help="comma-separated run names")
+    parser.add_argument("--rerun", action="store_true", help="run again runs that are there")
+    parser.add_argument("--out", type=Path, default=None, help="JSON (default bench/results)")
+    args = parser.parse_args()
+    only = {s for s in args.only.split(",") if s}
+    rows = {}
+    for name, (demo_args, mesh) in GROUPS[args.group].items():
+        if only and name not in only:
+            continue
+        path = make_mesh(mesh, args.runs / "meshes") if mesh else None
+        summary, cmd = run(name, demo_args, path, args.runs, args.ranks, args.rerun)
+        rows[name] = digest(summary, cmd)
+    out = args.out or ROOT / "bench" / "results" / f"screw_pile_{args.group}.json"
+    record = {
+        "group": args.group,
+        "ranks": args.ranks,
+        "date": time.strftime("%Y-%m-%d"),
+        "meshes": {k: MESHES[k] for k in MESHES},
+        "runs": rows,
+    }
+    out.write_text(json.dumps(record, indent=1) + "\n")
+    figure(args.group, rows, ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
