@@ -9,8 +9,9 @@ Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by defaul
 (``--rerun`` runs it anyway). The refined meshes are made by ``meshes/pile.py`` into
 ``RUNS/meshes``. Writes ``bench/results/screw_pile_<group>.json`` (per run: the command,
 the mesh's parents and particles, the run time, the Newton solves, and the torque and
-downward force, total and by part, at a few rotations and at the end) and the figure
-``bench/figures/screw_pile_<group>.png``.
+downward force, total and by part, at a few rotations and at the end; for the convergence
+group, each family's Richardson extrapolation of its three meshes against its exact
+answer) and the figure ``bench/figures/screw_pile_<group>.png``.
 """
 
 import argparse
@@ -82,14 +83,17 @@ def make_mesh(name: str, folder: Path) -> Path:
     return path
 
 
-def run(name: str, args: list[str], mesh: Path | None, folder: Path, ranks: int, rerun: bool):
-    """The summary of one run (run now unless it is there)."""
+def run(name: str, args: list[str], mesh: str | None, folder: Path, ranks: int, rerun: bool):
+    """The summary of one run (run now, its mesh made first, unless it is there)."""
     out = folder / name
+    path = folder / "meshes" / f"{mesh}.xdmf" if mesh else None
     cmd = [str(MPIEXEC), "-n", str(ranks), str(PYTHON), str(DEMO), *args, "--no-xdmf"]
-    if mesh is not None:
-        cmd += ["--mesh", str(mesh)]
+    if path is not None:
+        cmd += ["--mesh", str(path)]
     cmd += ["--out", str(out)]
     if rerun or not (out / "summary.json").exists():
+        if mesh:
+            make_mesh(mesh, folder / "meshes")
         start = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         print(f"{name}: {time.perf_counter() - start:.0f} s, status {proc.returncode}", flush=True)
@@ -141,6 +145,60 @@ def digest(summary: dict, cmd: list[str]) -> dict:
     return row
 
 
+def steady_part(summary: dict, key: str, part: str | None) -> float:
+    """The mean of the last quarter of the run of a total (``part`` None) or a part."""
+    values = summary[key] if part is None else summary[f"{key}_parts"][part]
+    n = max(len(values) // 4, 1)
+    return sum(values[-n:]) / n
+
+
+def richardson(coarse: float, medium: float, fine: float) -> dict:
+    """The observed order and the extrapolated value of three meshes halving h."""
+    if (medium - fine) == 0.0 or (coarse - medium) / (medium - fine) <= 0.0:
+        return {"values": [coarse, medium, fine], "order": None, "extrapolated": None}
+    order = math.log2((coarse - medium) / (medium - fine))
+    return {
+        "values": [coarse, medium, fine],
+        "order": order,
+        "extrapolated": fine + (fine - medium) / (2.0**order - 1.0),
+    }
+
+
+# The quantities of each family of three meshes, with their exact answer.
+FAMILIES = {
+    "disc": [("torque", "helix_0", "disc_limit"), ("torque", "shaft", "shaft_bound")],
+    "helix": [("torque", "helix_0", "helix_estimate"), ("torque", None, "total_estimate")],
+    "shaft": [("torque", "shaft", "shaft_torque"), ("vertical_force", "shaft", "shaft_force")],
+}
+
+
+def extrapolations(summaries: dict) -> dict:
+    """Richardson extrapolation of each family (small, fine, finer) against its answer."""
+    out = {}
+    for family, quantities in FAMILIES.items():
+        names = [f"{family}_{m}" for m in ("small", "fine", "finer")]
+        if not all(n in summaries for n in names):
+            continue
+        est = summaries[names[-1]]["estimate_parts"]
+        exact = {
+            "disc_limit": est["torque_parts"].get("helix_0"),
+            "shaft_bound": est["torque_parts"]["shaft"],
+            "helix_estimate": est["torque_parts"].get("helix_0"),
+            "total_estimate": sum(est["torque_parts"].values()),
+            "shaft_torque": est["torque_parts"]["shaft"],
+            "shaft_force": est["vertical_force_parts"]["shaft"],
+        }
+        for key, part, answer in quantities:
+            r = richardson(*(steady_part(summaries[n], key, part) for n in names))
+            r["answer"] = exact[answer]
+            r["answer_is"] = answer
+            r["ratios"] = [v / exact[answer] for v in r["values"]]
+            if r["extrapolated"] is not None:
+                r["extrapolated_ratio"] = r["extrapolated"] / exact[answer]
+            out[f"{family}:{key}:{part or 'total'}"] = r
+    return out
+
+
 def figure(group: str, rows: dict, path: Path) -> None:
     """Torque and downward force against the tip's depth, and against rotation."""
     import matplotlib
@@ -185,13 +243,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="JSON (default bench/results)")
     args = parser.parse_args()
     only = {s for s in args.only.split(",") if s}
-    rows = {}
+    rows, summaries = {}, {}
     for name, (demo_args, mesh) in GROUPS[args.group].items():
         if only and name not in only:
             continue
-        path = make_mesh(mesh, args.runs / "meshes") if mesh else None
-        summary, cmd = run(name, demo_args, path, args.runs, args.ranks, args.rerun)
-        rows[name] = digest(summary, cmd)
+        summary, cmd = run(name, demo_args, mesh, args.runs, args.ranks, args.rerun)
+        rows[name], summaries[name] = digest(summary, cmd), summary
     out = args.out or ROOT / "bench" / "results" / f"screw_pile_{args.group}.json"
     record = {
         "group": args.group,
@@ -199,6 +256,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "meshes": {k: MESHES[k] for k in MESHES},
         "runs": rows,
+        "extrapolations": extrapolations(summaries) if args.group == "convergence" else {},
     }
     out.write_text(json.dumps(record, indent=1) + "\n")
     figure(args.group, rows, ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png")

@@ -19,7 +19,7 @@
 # mpiexec -n 2 python demos/demo_screw_pile.py         # the same on two ranks
 # python demos/demo_screw_pile.py --pitch 0 --advance-ratio 0   # a disc turned in place
 # python demos/demo_screw_pile.py --helices 0 --advance-per-rev 0.63   # a plain shaft, 45°
-# python demos/demo_screw_pile.py --paper              # the fine mesh (meshed with gmsh)
+# python demos/demo_screw_pile.py --paper              # the finer mesh (meshed with gmsh)
 # ```
 #
 # Outputs in `--out`: `summary.json`; `forces.png` (torque and vertical force against
@@ -93,7 +93,7 @@ add("--alpha", type=float, default=1.0, help="adhesion factor of the interface l
 add(
     "--mesh",
     default="small",
-    help="small, fine, or an XDMF file (its geometry from the JSON beside it, by meshes/pile.py)",
+    help="small, fine, finer, or an XDMF file (its geometry from the JSON meshes/pile.py wrote)",
 )
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
 add("--integration", choices=INTEGRATIONS, default="mixed", help="mixed: the ground is free")
@@ -109,11 +109,11 @@ add("--fixed-ground", action="store_true", help="fix the ground surface (a check
 add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: first, last)")
 add("--no-xdmf", action="store_true")
 add("--out", type=Path, default=Path("out/screw_pile"))
-add("--paper", action="store_true", help="the fine mesh (twice as fine at the helix)")
+add("--paper", action="store_true", help="the finer mesh (4 times as fine at the helix, shaft)")
 add_checkpoint_arguments(parser)
 args = parser.parse_args()
 if args.paper:
-    args.mesh = "fine"
+    args.mesh = "finer"
 comm = MPI.COMM_WORLD
 run = DemoRun(comm, args.out)
 

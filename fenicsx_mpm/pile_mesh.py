@@ -146,6 +146,8 @@ class PileGeometry:
         size_shaft: Element size at the shaft and the tip.
         size_far: Element size far from the pile.
         size_gradient: Growth of the element size per unit distance from the pile.
+        size_faces: Element size on the plates' faces (``0``: not refined there, the size
+            then grows from the edges and the shaft).
 
     Raises:
         ValueError: On construction, naming the first bad parameter: a non-positive or
@@ -174,6 +176,7 @@ class PileGeometry:
     size_shaft: float = 0.07
     size_far: float = 0.4
     size_gradient: float = 0.8
+    size_faces: float = 0.0
 
     def __post_init__(self) -> None:
         self._validate()
@@ -194,6 +197,9 @@ class PileGeometry:
             elif f.name == "pitch":
                 if value < 0:
                     self._refuse("pitch", "must be ≥ 0 (0 is a flat disc)")
+            elif f.name == "size_faces":
+                if value < 0:
+                    self._refuse("size_faces", "must be ≥ 0 (0: not refined)")
             elif f.name == "num_helices":
                 if value != int(value) or value < 0:
                     self._refuse("num_helices", "must be an integer ≥ 0 (0: a plain shaft)")
@@ -300,9 +306,11 @@ class PileGeometry:
 PILE_MESHES: dict[str, PileGeometry] = {
     "small": PileGeometry(),
     "fine": PileGeometry(size_helix=0.0125, size_shaft=0.035),
+    "finer": PileGeometry(size_helix=0.00625, size_shaft=0.0175),
 }
-"""Named pile meshes: ``small`` (committed, the default) and ``fine`` (twice as fine at the
-helix edges; made on request by ``meshes/pile.py --name fine``)."""
+"""Named pile meshes: ``small`` (committed, the default), ``fine`` and ``finer`` (twice and
+four times as fine at the helix edges and the shaft; made on request by ``meshes/pile.py
+--name fine`` or ``--name finer``, or meshed by the demo when missing)."""
 
 
 def _add_pile(gmsh, g: PileGeometry) -> list[tuple[int, int]]:
@@ -439,9 +447,11 @@ def _build_pile_model(gmsh, g: PileGeometry) -> None:
     pile_surfaces = groups[PILE_SHAFT] + groups[PILE_TIP]
     span = g.z_top - g.z_base
     thresholds = []
+    faces = [s for _, s in helix_surfaces] if g.size_faces > 0 else []
     for kind, entities, size, reach in (
         ("CurvesList", edges, g.size_helix, 2 * math.pi * g.helix_radius),
         ("SurfacesList", pile_surfaces, g.size_shaft, max(span, 2 * math.pi * g.shaft_radius)),
+        ("SurfacesList", faces, g.size_faces, 2 * math.pi * g.helix_radius),
     ):
         if not entities:  # a plain shaft has no plate edges
             continue

@@ -414,6 +414,7 @@ BAD_GEOMETRY = [
     ({"num_helices": 2, "helix_spacing": 0.1}, "helix_spacing", "overlap"),
     ({"num_helices": 1.5}, "num_helices", "integer"),
     ({"num_helices": -1}, "num_helices", "integer ≥ 0"),
+    ({"size_faces": -0.01}, "size_faces", "≥ 0"),
     ({"num_helices": 0, "shaft_radius": 1.0}, "shaft_radius", "wider than the soil"),
     ({"helix_offset": 0.05}, "helix_offset", "overlaps the tip"),
     ({"tip": "flat", "helix_offset": 0.0}, "helix_offset", "positive"),
@@ -464,7 +465,7 @@ def test_load_errors_and_round_trip(mpi_tmp_path, disc):
     comm.barrier()
     with pytest.raises(ValueError, match="has no grid named 'cell_tags', 'facet_tags'"):
         load_pile_mesh(comm, path)
-    with pytest.raises(ValueError, match=r"Accepted: a named mesh \(fine, small\)"):
+    with pytest.raises(ValueError, match=r"Accepted: a named mesh \(fine, finer, small\)"):
         load_pile_mesh(comm, "coarse")
 
 
