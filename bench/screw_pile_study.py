@@ -199,6 +199,40 @@ def extrapolations(summaries: dict) -> dict:
     return out
 
 
+def convergence_figure(summaries: dict, path: Path) -> None:
+    """Each family's part against its exact answer, per mesh, against rotation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (
+        ("disc", "torque", "helix_0", "disc torque / exact limit"),
+        ("helix", "torque", "helix_0", "helix torque / its term"),
+        ("shaft", "torque", "shaft", "shaft torque / exact split"),
+        ("shaft", "vertical_force", "shaft", "shaft axial force / exact split"),
+    )
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4))
+    for ax, (family, key, part, label) in zip(axes, panels, strict=True):
+        for mesh in ("small", "fine", "finer"):
+            s = summaries.get(f"{family}_{mesh}")
+            if s is None:
+                continue
+            answer = s["estimate_parts"][f"{key}_parts"][part]
+            values = [v / answer for v in s[f"{key}_parts"][part]]
+            ax.plot(s["rotation"], values, label=f"{mesh} ({s['parents']} parents)")
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_xlabel("rotation (rad)")
+        ax.set_ylabel(label)
+        ax.set_ylim(0.8, 2.0)
+        ax.legend(fontsize=7)
+    fig.suptitle("screw pile on three meshes halving the size at the pile (2 ranks)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def figure(group: str, rows: dict, path: Path) -> None:
     """Torque and downward force against the tip's depth, and against rotation."""
     import matplotlib
@@ -259,7 +293,11 @@ def main() -> None:
         "extrapolations": extrapolations(summaries) if args.group == "convergence" else {},
     }
     out.write_text(json.dumps(record, indent=1) + "\n")
-    figure(args.group, rows, ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png")
+    picture = ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png"
+    if args.group == "convergence":
+        convergence_figure(summaries, picture)
+    else:
+        figure(args.group, rows, picture)
     print(f"wrote {out}")
 
 

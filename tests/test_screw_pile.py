@@ -113,6 +113,20 @@ def test_estimate_of_a_disc_turned_in_place_is_the_limit_torque():
     assert est["vertical_force_parts"]["shaft"] == pytest.approx(0.0, abs=1e-15)
 
 
+def test_estimate_of_a_plain_shaft_is_the_exact_split():
+    """No helix, advanced one circumference per turn (β = 45° at the shaft): the shaft's
+    terms are the exact split 2π r_s² L c_u cos β and 2π r_s L c_u sin β."""
+    g = PILE_MESHES["small"].replace(num_helices=0)
+    rs, cu = g.shaft_radius, 2.0
+    est = pile.estimates(g, pile.Soil(c_u=cu), pile.Installation(0.1, 0.01, 1.0, 2 * math.pi * rs))
+    L = g.embedment - g.tip_height
+    assert set(est["torque_parts"]) == {"shaft", "tip"}
+    assert est["shaft_helix_angle"] == pytest.approx(45.0, rel=1e-12)
+    c = math.cos(math.pi / 4)
+    assert est["torque_parts"]["shaft"] == pytest.approx(2 * math.pi * rs**2 * L * cu * c)
+    assert est["vertical_force_parts"]["shaft"] == pytest.approx(2 * math.pi * rs * L * cu * c)
+
+
 @pytest.mark.serial
 def test_short_installation(tmp_path):
     _, s = run_demo(

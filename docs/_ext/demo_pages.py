@@ -6,7 +6,8 @@ outputs to ``docs/demos/generated/``; myst-nb renders it with execution
 off, so the docs never run a demo. A last cell shows the demo's committed figures
 (``demos/*.png``, copied beside the notebook) with how and when they were made: the
 command is in :data:`FIGURES`, the date is the figure's last commit. ``demos/README.md``
-and ``demos/VANE.md`` (the results and the vane investigation) are copied beside them.
+``demos/VANE.md`` and ``demos/SCREW_PILE.md`` (the results, the vane investigation and the
+screw-pile study) are copied beside them.
 
 To add a demo to the gallery: commit ``demos/demo_<scene>.py`` (the gallery's toctree picks
 up every ``demo_*`` page) and its figures, and list the figures in :data:`FIGURES`.
@@ -47,6 +48,18 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
             "Torque and downward force of the one-helix pile against tip depth and rotation, "
             "by part, with the analytical estimate (small mesh, AR = 1, to 0.2 rad)",
             "`mpiexec -n 2 python demos/demo_screw_pile.py --rotation 0.2 --no-xdmf`",
+        ),
+        (
+            "screw_pile_convergence.png",
+            "A disc turned in place, the pitch-matched helix and a plain shaft at 45°, each "
+            "against its exact answer on three meshes halving the size at the pile",
+            "`python bench/screw_pile_study.py --group convergence` (2 ranks per run)",
+        ),
+        (
+            "screw_pile_study.png",
+            "Torque and downward force against depth and rotation for AR = 0.5, 1, 1.5, "
+            "pitches 0.1 and 0.2, α = 0.5, and the helix turned in place",
+            "`python bench/screw_pile_study.py --group study` (2 ranks per run)",
         ),
     ],
     "demo_uniaxial_stretch": [
@@ -187,6 +200,7 @@ def write_demo_pages() -> list[Path]:
         results = "# Demo results" + results[len("# Demos") :]
     (OUT / "results.md").write_text(results)
     (OUT / "vane.md").write_text((DEMOS / "VANE.md").read_text())
+    (OUT / "screw_pile.md").write_text((DEMOS / "SCREW_PILE.md").read_text())
     for png in DEMOS.glob("*.png"):  # figures the result pages show
         shutil.copy2(png, OUT / png.name)
     return written
