@@ -98,6 +98,7 @@ add(
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
 add("--integration", choices=INTEGRATIONS, default="mixed", help="mixed: the ground is free")
 add("--rule", default="child-centroid")
+add("--max-strain", type=float, default=0.1, help="bound on the children's strain per step")
 add(
     "--probe-after",
     type=int,
@@ -176,6 +177,7 @@ errors.need(0.0 < args.max_compression < 1.0, "--max-compression", "in (0, 1)",
             args.max_compression)  # fmt: skip
 errors.at_least("--write-every", args.write_every, 0)
 errors.at_least("--probe-after", args.probe_after, 0)
+errors.positive("--max-strain", args.max_strain)
 errors.restart_folder(args.restart)
 parameters = {
     "mesh": str(args.mesh),
@@ -192,6 +194,7 @@ parameters = {
     "dtheta": args.dtheta,
     "fixed_ground": args.fixed_ground,
     "probe_after": args.probe_after,
+    "max_strain": args.max_strain,
 }
 
 
@@ -266,7 +269,8 @@ keys += ("newton_solves", "cuts", "step_size", "step_reason", "step_time")
 rec = {k: [] for k in keys} | {"torque_parts": {}, "vertical_force_parts": {}}
 rec.update(failed=None, run_time=0.0)
 controller = AdaptiveSteps(initial=0.25, min_size=1e-3, max_size=1.0, target_solves=5,
-                           max_strain=0.1, probe_after=args.probe_after or None)  # fmt: skip
+                           max_strain=args.max_strain,
+                           probe_after=args.probe_after or None)  # fmt: skip
 start = 0.0
 if "pile" in restarts:
     data = prob.restore(run.restart_folder("pile"))

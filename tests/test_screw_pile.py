@@ -30,6 +30,7 @@ DEMO = "demo_screw_pile.py"
         (["--helix-radius", "2.0"], "--helix-radius.*wider than the soil"),
         (["--advance-ratio", "40", "--rotation", "6.3"], "squeeze the compressing zone"),
         (["--helices", "0"], "--advance-per-rev: a plain shaft"),
+        (["--max-strain", "0"], "--max-strain"),
     ],
 )
 def test_demo_refuses_bad_input_before_any_work(tmp_path, args, match):
