@@ -2,6 +2,7 @@
 
     python bench/screw_pile_study.py --group study         # AR, pitch and α (~50 min)
     python bench/screw_pile_study.py --group convergence   # disc, helix, shaft on 3 meshes
+    python bench/screw_pile_study.py --group diagnostics   # the helix's vertical force (5 min)
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -37,6 +38,8 @@ MESHES = {
     "helix_finer": ["size_helix=0.00625", "size_shaft=0.0175"],
     "shaft_fine": ["num_helices=0", "size_shaft=0.035"],
     "shaft_finer": ["num_helices=0", "size_shaft=0.0175"],
+    "helix_high": ["helix_offset=0.45", "embedment=0.9"],
+    "disc_faces": ["pitch=0", "size_faces=0.025"],
 }
 
 # Runs: name -> (demo arguments, mesh of MESHES or None for the demo's own).
@@ -66,6 +69,15 @@ GROUPS = {
         "shaft_finer": ([*SHAFT_45, "--rotation", "0.03"], "shaft_finer"),
     },
 }
+GROUPS["diagnostics"] = {
+    "helix_high_AR1": (["--rotation", "0.03"], "helix_high"),
+    "helix_high_AR0": (["--advance-ratio", "0", "--rotation", "0.03"], "helix_high"),
+    "nu0.3_AR1": (["--nu", "0.3", "--rotation", "0.03"], None),
+    "nu0.3_AR0": (["--nu", "0.3", "--advance-ratio", "0", "--rotation", "0.03"], None),
+    "disc_faces": (["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"], "disc_faces"),
+}
+"""What the helix's vertical force is not: the helix far above the tip, a compressible soil;
+and the disc with its faces refined too."""
 ROTATIONS = (0.01, 0.02, 0.03, 0.1, 0.2)
 
 
