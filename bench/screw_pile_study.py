@@ -2,7 +2,7 @@
 
     python bench/screw_pile_study.py --group study         # AR, pitch and α (~50 min)
     python bench/screw_pile_study.py --group convergence   # disc, helix, shaft on 3 meshes
-    python bench/screw_pile_study.py --group diagnostics   # the helix's vertical force (5 min)
+    python bench/screw_pile_study.py --group diagnostics   # the helix's vertical force (20 min)
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -75,9 +75,10 @@ GROUPS["diagnostics"] = {
     "nu0.3_AR1": (["--nu", "0.3", "--rotation", "0.03"], None),
     "nu0.3_AR0": (["--nu", "0.3", "--advance-ratio", "0", "--rotation", "0.03"], None),
     "disc_faces": (["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"], "disc_faces"),
+    "p0.1_AR1_to_1rad": (["--rotation", "1.0", "--max-strain", "0.2"], None),
 }
 """What the helix's vertical force is not: the helix far above the tip, a compressible soil;
-and the disc with its faces refined too."""
+the disc with its faces refined too; and the default installation to 1 rad (15 min)."""
 ROTATIONS = (0.01, 0.02, 0.03, 0.1, 0.2)
 
 
