@@ -453,7 +453,7 @@ def _build_pile_model(gmsh, g: PileGeometry) -> None:
         ("SurfacesList", pile_surfaces, g.size_shaft, max(span, 2 * math.pi * g.shaft_radius)),
         ("SurfacesList", faces, g.size_faces, 2 * math.pi * g.helix_radius),
     ):
-        if not entities:  # a plain shaft has no plate edges
+        if not entities:  # no plate edges (a plain shaft), or the faces not refined
             continue
         distance = field.add("Distance")
         field.setNumbers(distance, kind, entities)
