@@ -254,13 +254,14 @@ totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particl
 # With weight, one step with the pile held still first brings the geostatic state into
 # the discrete equilibrium. Then the solver chooses each step's size (`AdaptiveSteps`: it
 # grows while Newton converges in a few solves and the children's strain per step stays
-# below 10 %, the largest being at the corners of the helix's end faces, up to
-# `--dtheta`), and every step records the torque and vertical force, total and by part,
+# below `--max-strain`, 10 %, the largest being at the corners of the helix's end faces, up
+# to `--dtheta`), and every step records the torque and vertical force, total and by part,
 # beside the analytical estimate at the current depth. On the small mesh the torque levels
-# off from about 0.012 rad on, 21 % above the estimate (a coarse band at the helix
-# faces). With mixed integration (the default) the run goes on to 0.2 rad in 4 Newton
-# solves per step (5.4 min on 2 ranks), the downward force still rising; with standard
-# integration Newton stalled at 0.039 rad. The default stops at 0.03 rad to stay short.
+# off from about 0.012 rad on, 21 % above the estimate (a coarse band at the helix faces;
+# 6.9 % on the `--paper` mesh). With mixed integration (the default) the run goes on to
+# 0.2 rad in 4 Newton solves per step (5.4 min on 2 ranks), and to 1 rad, where the
+# downward force levels off near 1.0, 2.8 times the estimate (demos/SCREW_PILE.md); with
+# standard integration Newton stalled at 0.039 rad. The default stops at 0.03 rad.
 
 # %%
 keys = ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
