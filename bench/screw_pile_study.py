@@ -76,9 +76,12 @@ GROUPS["diagnostics"] = {
     "nu0.3_AR0": (["--nu", "0.3", "--advance-ratio", "0", "--rotation", "0.03"], None),
     "disc_faces": (["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"], "disc_faces"),
     "p0.1_AR1_to_1rad": (["--rotation", "1.0", "--max-strain", "0.2"], None),
+    "elastic_AR1": (["--c-u", "1000", "--rotation", "0.01"], None),
+    "elastic_AR0": (["--c-u", "1000", "--advance-ratio", "0", "--rotation", "0.01"], None),
 }
 """What the helix's vertical force is not: the helix far above the tip, a compressible soil;
-the disc with its faces refined too; and the default installation to 1 rad (15 min)."""
+the disc with its faces refined too; the default installation to 1 rad (15 min); and the
+soil kept elastic (c_u = 1000)."""
 ROTATIONS = (0.01, 0.02, 0.03, 0.1, 0.2)
 
 
