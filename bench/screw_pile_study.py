@@ -117,12 +117,6 @@ def run(name: str, args: list[str], mesh: str | None, folder: Path, ranks: int, 
     return summary, cmd
 
 
-def at(values: list[float], rotations: list[float], target: float) -> float:
-    """The value at the step closest to ``target``."""
-    k = min(range(len(rotations)), key=lambda i: abs(rotations[i] - target))
-    return values[k]
-
-
 def digest(summary: dict, cmd: list[str]) -> dict:
     """What the report quotes of a run."""
     rot = summary["rotation"]
@@ -144,14 +138,15 @@ def digest(summary: dict, cmd: list[str]) -> dict:
         "at": {},
     }
     for r in points:
+        k = min(range(len(rot)), key=lambda i: abs(rot[i] - r))  # the step closest to r
         row["at"][f"{r:g}"] = {
-            "rotation": at(rot, rot, r),
-            "depth": at(summary["depth"], rot, r),
-            "torque": at(summary["torque"], rot, r),
-            "vertical_force": at(summary["vertical_force"], rot, r),
-            "torque_parts": {k: at(v, rot, r) for k, v in summary["torque_parts"].items()},
+            "rotation": rot[k],
+            "depth": summary["depth"][k],
+            "torque": summary["torque"][k],
+            "vertical_force": summary["vertical_force"][k],
+            "torque_parts": {name: v[k] for name, v in summary["torque_parts"].items()},
             "vertical_force_parts": {
-                k: at(v, rot, r) for k, v in summary["vertical_force_parts"].items()
+                name: v[k] for name, v in summary["vertical_force_parts"].items()
             },
         }
     row["series"] = {
