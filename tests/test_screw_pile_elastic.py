@@ -14,98 +14,18 @@ pile (``demos/SCREW_PILE.md``).
 import math
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import numpy as np
 import pytest
 
-import dolfinx
-import dolfinx.fem
-import dolfinx.fem.petsc
-import ufl
-
 from fenicsx_mpm import MPMProblem
-from fenicsx_mpm.forms import displacement_space, iso_element
+from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.pile_mesh import PILE_MESHES, load_pile_mesh
 from fenicsx_mpm.scenes import pile
-from fenicsx_mpm.subdivision import child_quadrature
+from fenicsx_mpm.scenes.pile_elastic import HELIX_FACES, elastic_reactions, helix_face_groups
 
 DTHETA = 1e-4
 """The step: small enough that the finite-strain terms stay below 1e-4 of the answer."""
-
-
-def _plain_fe_reactions(msh, cell_tags, facet_tags, g, soil, increment):
-    """Driving torque and downward force of each part from linear-elastic FE."""
-    tags = g.tags()
-    V = dolfinx.fem.functionspace(msh, iso_element())
-    pts, wts = child_quadrature()
-    rule = {"quadrature_rule": "custom", "quadrature_points": pts, "quadrature_weights": wts}
-    dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags, metadata=rule)
-    mat = soil.material()
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-
-    def sigma(w):
-        e = ufl.sym(ufl.grad(w))
-        return 2 * mat.mu * e + mat.lmbda * ufl.tr(e) * ufl.Identity(3)
-
-    # The air holds no soil: a zero term over it only puts its nodes in the sparsity
-    # pattern, so that their Dirichlet rows get a diagonal.
-    zero = dolfinx.fem.Constant(msh, 0.0)
-    a = dolfinx.fem.form(
-        ufl.inner(sigma(u), ufl.grad(v)) * dx(tags["soil"])
-        + zero * ufl.inner(u, v) * dx(tags["air"])
-    )
-
-    def facets(names):
-        return np.unique(np.concatenate([facet_tags.find(tags[n]) for n in names]))
-
-    parts = ["shaft", *(f"helix_{k}" for k in range(g.num_helices)), "tip"]
-    msh.topology.create_connectivity(2, 3)
-    pile_nodes = dolfinx.fem.locate_dofs_topological(V, 2, facets(parts))
-    wall_nodes = dolfinx.fem.locate_dofs_topological(V, 2, facets(["wall", "base"]))
-    dofs = V.dofmap.list
-    soil_nodes = np.unique(dofs[cell_tags.find(tags["soil"])])
-    air_only = np.setdiff1d(np.unique(dofs[cell_tags.find(tags["air"])]), soil_nodes)
-    u_pile, u_zero = dolfinx.fem.Function(V), dolfinx.fem.Function(V)
-    u_pile.interpolate(lambda x: increment(x.T).T)
-    bcs = [
-        dolfinx.fem.dirichletbc(u_pile, pile_nodes),
-        dolfinx.fem.dirichletbc(u_zero, wall_nodes),
-        dolfinx.fem.dirichletbc(u_zero, air_only.astype(np.int32)),
-    ]
-    A = dolfinx.fem.petsc.assemble_matrix(a, bcs=bcs)
-    A.assemble()
-    b = dolfinx.fem.Function(V)
-    dolfinx.fem.petsc.apply_lifting(b.x.petsc_vec, [a], [bcs])
-    b.x.petsc_vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    dolfinx.fem.petsc.set_bc(b.x.petsc_vec, bcs)
-    ksp = PETSc.KSP().create(msh.comm)
-    ksp.setOperators(A)
-    ksp.setType("preonly")
-    ksp.getPC().setType("lu")
-    ksp.getPC().setFactorSolverType("mumps")
-    uh = dolfinx.fem.Function(V)
-    ksp.solve(b.x.petsc_vec, uh.x.petsc_vec)
-    assert ksp.getConvergedReason() > 0
-    uh.x.scatter_forward()
-    # The reactions: the internal force of the solution at the pile's nodes.
-    r = dolfinx.fem.petsc.assemble_vector(
-        dolfinx.fem.form(ufl.inner(sigma(uh), ufl.grad(v)) * dx(tags["soil"]))
-    )
-    r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    f_all = r.array.reshape(-1, 3)
-    x_all = V.tabulate_dof_coordinates()
-    owned = V.dofmap.index_map.size_local
-    taken, out = np.zeros(0, dtype=np.int32), {}
-    for name in reversed(parts):  # a node on two parts counts for the tip, then a helix
-        nodes = dolfinx.fem.locate_dofs_topological(V, 2, facet_tags.find(tags[name]))
-        mine = np.setdiff1d(nodes, taken)
-        taken = np.union1d(taken, nodes)
-        mine = mine[mine < owned]
-        f = f_all[mine]
-        m = np.cross(x_all[mine], f).sum(axis=0)
-        out[name] = msh.comm.allreduce(np.array([-m[2], -f[:, 2].sum()]), op=MPI.SUM)
-    return out
 
 
 @pytest.mark.parametrize("advance_ratio", [1.0, 0.0])
@@ -129,7 +49,7 @@ def test_first_elastic_step_matches_plain_fe(advance_ratio):
     )
     parts = pile.PileParts(prob, facet_tags, g)
     increment = lambda x: body.increment(x, 1.0)  # noqa: E731  (before the step commits it)
-    fe = _plain_fe_reactions(msh, cell_tags, facet_tags, g, soil, increment)
+    fe = elastic_reactions(msh, cell_tags, facet_tags, g, soil.E, soil.nu, increment)["parts"]
     result = prob.solve_step()
     assert result.cuts == 0
     torques, forces = parts.resultants(prob)
@@ -149,3 +69,27 @@ def test_first_elastic_step_matches_plain_fe(advance_ratio):
         # Turned in place the helix pulls itself in: an upward force.
         assert helix < 0.0
     assert math.isfinite(force)
+
+
+def test_helix_face_groups_cover_the_plate_by_its_exact_areas():
+    import dolfinx.mesh
+
+    comm = MPI.COMM_WORLD
+    g = PILE_MESHES["small"]
+    msh, _, facet_tags = load_pile_mesh(comm, "small")
+    facets = facet_tags.find(g.tags()["helix_0"])
+    facets = facets[facets < msh.topology.index_map(2).size_local]
+    x = msh.geometry.x[dolfinx.mesh.entities_to_geometry(msh, 2, facets)]
+    area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    groups = helix_face_groups(x.mean(axis=1), g)
+    found = comm.allreduce(np.bincount(groups, weights=area, minlength=5), op=MPI.SUM)
+    rs, R, t, c = g.shaft_radius, g.helix_radius, g.plate_thickness, g.pitch / (2 * math.pi)
+
+    def primitive(r):  # of sqrt(r² + c²): the helicoid's area element over dr dθ
+        q = math.hypot(r, c)
+        return 0.5 * (r * q + c**2 * math.log(r + q))
+
+    face = 2 * math.pi * (primitive(R) - primitive(rs))
+    exact = [face, face, 2 * math.pi * R * t, t * (R - rs), t * (R - rs)]
+    for name, a, b in zip(HELIX_FACES, found, exact, strict=True):
+        assert a == pytest.approx(b, rel=1e-2), name
