@@ -28,7 +28,9 @@
 # `.vtkhdf`. Keys (per step, from the start of the installation): `rotation` (rad),
 # `depth` (advance of the tip), `torque` and `vertical_force` (driving torque, downward
 # force: negative when the pile pulls itself in), `torque_parts` and
-# `vertical_force_parts` (shaft, helix_<k>, tip), `torque_estimate` and
+# `vertical_force_parts` (shaft, helix_<k>, tip), `torque_faces` and
+# `vertical_force_faces` (each helix's part on its bottom and top faces, its rim and its
+# leading and trailing end faces), `torque_estimate` and
 # `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`),
 # `particles_crossed`, `lost_particles`, `volume_change`, `newton_solves`, `cuts`,
 # `step_size`, `step_reason`, `step_time`, `run_time`; the parameters; `steady`
@@ -322,6 +324,12 @@ def record(result, choice) -> None:
     for name in t_parts:
         rec["torque_parts"].setdefault(name, []).append(t_parts[name])
         rec["vertical_force_parts"].setdefault(name, []).append(f_parts[name])
+    faces = parts.face_resultants(prob)
+    for key, i in (("torque_faces", 0), ("vertical_force_faces", 1)):
+        table = rec.setdefault(key, {})  # absent from a record made before faces were split
+        for helix, by_face in faces.items():
+            for face, pair in by_face.items():
+                table.setdefault(helix, {}).setdefault(face, []).append(pair[i])
     rec["estimate_parts"] = {k: est[k] for k in ("torque_parts", "vertical_force_parts")}
     rec.update(N_tip=est["N_tip"], N_edge=est["N_edge"], helix_terms=est["helix_terms"])
     rec["run_time"] = time.perf_counter() - t0

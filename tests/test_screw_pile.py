@@ -143,6 +143,12 @@ def test_short_installation(tmp_path):
         parts = np.sum([v for v in s[f"{key}_parts"].values()], axis=0)
         np.testing.assert_allclose(parts, s[key], rtol=1e-9, atol=1e-12)
     assert set(s["torque_parts"]) == {"shaft", "helix_0", "tip"}
+    for key in ("torque", "vertical_force"):  # the helix's faces hold all of its part
+        faces = s[f"{key}_faces"]["helix_0"]
+        assert set(faces) == {"bottom", "top", "rim", "leading_end", "trailing_end"}
+        np.testing.assert_allclose(
+            np.sum(list(faces.values()), axis=0), s[f"{key}_parts"]["helix_0"], rtol=1e-9
+        )
     assert all(np.diff(s["torque"]) > 0) and s["torque"][0] > 0  # the elastic rise
     assert s["torque"][-1] < 1.5 * s["torque_estimate"][-1]
     assert max(s["lost_particles"]) == 0

@@ -42,6 +42,7 @@ from fenicsx_mpm.motion import RigidBodyMotion, ZonedGrid
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.pile_mesh import PileGeometry
 from fenicsx_mpm.projection import project_dg0, project_p1
+from fenicsx_mpm.scenes.pile_elastic import face_resultants, helix_face_groups
 from fenicsx_mpm.vtkhdf import MeshVTKHDFWriter, ParticleVTKHDFWriter
 
 __all__ = [
@@ -277,6 +278,13 @@ class PileParts:
             self.nodes[name] = mine[mine < owned]
         self.nodes = {name: self.nodes[name] for name in parts}  # in the parts' order
         self.comm = prob.comm
+        # Each helix node's face, from where it starts (the grid's nodes at the start).
+        x0 = prob.grid_nodes
+        self.faces = {
+            name: helix_face_groups(x0[nodes], geometry, int(name.split("_")[1]))
+            for name, nodes in self.nodes.items()
+            if name.startswith("helix_")
+        }
 
     def resultants(self, prob) -> tuple[dict[str, float], dict[str, float]]:
         """Driving torque and downward force of each part, from the last converged step."""
@@ -297,6 +305,22 @@ class PileParts:
             {n: float(total[i, 0]) for i, n in enumerate(names)},
             {n: float(total[i, 1]) for i, n in enumerate(names)},
         )
+
+    def face_resultants(self, prob) -> dict[str, dict[str, tuple[float, float]]]:
+        """Driving torque and downward force on each face of each helix, from the last step.
+
+        Returns:
+            By helix, by face (:data:`~fenicsx_mpm.scenes.pile_elastic.HELIX_FACES`):
+            ``(torque, force)``.
+        """
+        r = prob.last_out_of_balance.reshape(-1, 3)
+        x = prob.grid_nodes
+        centre = next(bc for bc in prob.bcs if bc.name == "pile").reference_point()
+        out = {}
+        for name, groups in self.faces.items():
+            nodes = self.nodes[name]
+            out[name] = face_resultants(x[nodes], r[nodes], groups, centre, self.comm)
+        return out
 
 
 def pile_resultants(result) -> tuple[float, float]:
