@@ -110,7 +110,7 @@ def elastic_reactions(
         nu: Its Poisson's ratio.
         increment: The pile's displacement at points ``shape=(m, 3)`` → ``shape=(m, 3)``.
         space: ``"iso"`` (the MPM's vector P1-iso-P2 with the child-centroid rule) or
-            ``"P2"`` (Lagrange, exact quadrature).
+            ``"P1"``, ``"P2"``, ``"P3"`` (Lagrange, exact quadrature).
 
     Returns:
         ``parts``: driving torque and downward force of each part (``shaft``,
@@ -123,10 +123,12 @@ def elastic_reactions(
         V = dolfinx.fem.functionspace(msh, iso_element())
         pts, wts = child_quadrature()
         rule = {"quadrature_rule": "custom", "quadrature_points": pts, "quadrature_weights": wts}
-    elif space == "P2":
-        V, rule = dolfinx.fem.functionspace(msh, ("Lagrange", 2, (3,))), {}
+    elif space in ("P1", "P2", "P3"):
+        V, rule = dolfinx.fem.functionspace(msh, ("Lagrange", int(space[1]), (3,))), {}
     else:
-        raise ValueError(f"elastic_reactions: space must be 'iso' or 'P2', got {space!r}")
+        raise ValueError(
+            f"elastic_reactions: space must be 'iso', 'P1', 'P2' or 'P3', got {space!r}"
+        )
     dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags, metadata=rule)
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
 
