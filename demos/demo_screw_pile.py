@@ -34,7 +34,9 @@
 # `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`),
 # `particles_crossed`, `lost_particles`, `volume_change`, `newton_solves`, `cuts`,
 # `step_size`, `step_reason`, `step_time`, `run_time`; the parameters; `steady`
-# (the mean of the last quarter of the run against the estimate); `error`. A failed run
+# (the mean of the last quarter of the run against the estimate); `helix_soil` (at the
+# end: how far the soil just below, just above and outside the lowest helix went down
+# and turned with the pile, and its pressure); `error`. A failed run
 # exits with status 1 and one line on stderr and still writes summary.json.
 
 # %%
@@ -233,6 +235,7 @@ bcs = pile.pile_bcs(V, facet_tags, geometry, body)
 if args.fixed_ground:
     bcs.append(fixed(V, facet_tags.find(geometry.tags()["ground"]), name="ground"))
 particles = pile.soil_particles(msh, cell_tags, facet_tags, geometry, soil, args.rule)
+x0 = pile.initial_positions(particles, comm)  # by global id: a restart's particles share them
 prob = MPMProblem(
     msh,
     particles,
@@ -373,6 +376,9 @@ def steady(values: list[float], estimate: list[float]) -> dict:
 
 
 section = pile.axial_slab(prob.particles, comm, 0.5 * geometry.size_shaft)
+helix_soil = (
+    pile.helix_soil(prob.particles, x0, geometry, body, comm) if geometry.num_helices else None
+)
 if run.rank0:
     summary = {
         **parameters,
@@ -385,6 +391,7 @@ if run.rank0:
             if rec["torque"]
             else None,
         },
+        "helix_soil": helix_soil,
         **run.restart_record({"pile": rec}, restarts),
         "error": rec["failed"],
     }

@@ -143,6 +143,7 @@ def test_short_installation(tmp_path):
         parts = np.sum([v for v in s[f"{key}_parts"].values()], axis=0)
         np.testing.assert_allclose(parts, s[key], rtol=1e-9, atol=1e-12)
     assert set(s["torque_parts"]) == {"shaft", "helix_0", "tip"}
+    assert s["helix_soil"]["below_near"]["particles"] > 0
     for key in ("torque", "vertical_force"):  # the helix's faces hold all of its part
         faces = s[f"{key}_faces"]["helix_0"]
         assert set(faces) == {"bottom", "top", "rim", "leading_end", "trailing_end"}
@@ -181,3 +182,36 @@ def test_soil_strength_by_depth_and_the_interface_layer():
     assert 0 < touching.sum() < len(p)
     expected = (2.0 + 3.0 * np.maximum(-p.x[:, 2], 0.0)) * np.where(touching, 0.5, 1.0)
     np.testing.assert_allclose(c_u, expected, rtol=1e-12)
+
+
+def test_helix_soil_tells_soil_carried_with_the_pile_from_soil_left_in_place():
+    from types import SimpleNamespace
+
+    from mpi4py import MPI
+
+    from fenicsx_mpm.motion import RigidBodyMotion
+
+    g = PILE_MESHES["small"]
+    rng = np.random.default_rng(7)
+    n = 20000
+    r = rng.uniform(0.5 * g.shaft_radius, 1.5 * g.helix_radius, n)
+    a = rng.uniform(0.0, 2 * math.pi, n)
+    z = rng.uniform(g.helix_bottoms()[0] - 0.1, g.helix_top + 0.1, n)
+    x0 = np.column_stack([r * np.cos(a), r * np.sin(a), z])
+    turned, advance = 0.05, 0.05 * g.pitch / (2 * math.pi)
+    body = RigidBodyMotion(angle=-turned, translation=(0.0, 0.0, -advance))
+    c, s = math.cos(-turned), math.sin(-turned)
+    carried = np.column_stack(
+        [c * x0[:, 0] - s * x0[:, 1], s * x0[:, 0] + c * x0[:, 1], x0[:, 2] - advance]
+    )
+    tau = np.zeros((n, 3, 3))
+    tau[:, 0, 0] = tau[:, 1, 1] = tau[:, 2, 2] = -2.0  # a pressure of 2
+    for x, expected in ((carried, 1.0), (x0, 0.0)):
+        p = SimpleNamespace(x=x, gid=np.arange(n), tau=tau, eps_p=np.zeros(n))
+        out = pile.helix_soil(p, x0, g, body, MPI.COMM_SELF)
+        assert set(out) == {*pile.HELIX_SOIL_LAYERS, "outside_rim"}
+        for name, layer in out.items():
+            assert layer["particles"] > 50, name
+            assert layer["advance_fraction"] == pytest.approx(expected, abs=1e-9), name
+            assert layer["turn_fraction"] == pytest.approx(expected, abs=1e-9), name
+            assert layer["pressure"] == pytest.approx(2.0)

@@ -455,10 +455,7 @@ class PileWriter:
     def __init__(self, folder: Path, msh, particles: ParticleSet, name: str):
         comm = msh.comm
         self.msh = msh
-        self.X0 = np.empty((comm.allreduce(len(particles)), 3))
-        self.X0[np.concatenate(comm.allgather(particles.gid))] = np.concatenate(
-            comm.allgather(particles.x)
-        )
+        self.X0 = initial_positions(particles, comm)
         folder = Path(folder)
         self.meshes = [
             MeshWriter(folder / f"mesh_{name}.xdmf", msh, moving=True),
@@ -489,6 +486,91 @@ class PileWriter:
             writer.write(rotation, fields, displacement=self.grid_u)
         for writer in self.clouds:
             writer.write(rotation, p, extra={"u": u_p})
+
+
+def initial_positions(p: ParticleSet, comm: MPI.Comm) -> np.ndarray:
+    """Every particle's initial position, indexed by its global id (collective, each rank)."""
+    x0 = np.empty((comm.allreduce(len(p)), 3))
+    x0[np.concatenate(comm.allgather(p.gid))] = np.concatenate(comm.allgather(p.x))
+    return x0
+
+
+HELIX_SOIL_LAYERS = {
+    "below_near": (-0.2, 0.0),
+    "below_far": (-0.8, -0.4),
+    "above_near": (0.0, 0.2),
+    "above_far": (0.4, 0.8),
+}
+"""Layers of soil over the helix's plate (r_s < r < R, away from its end faces), as
+distances from its bottom face (below) or its top face (above) in units of R − r_s."""
+
+
+def helix_soil(
+    p: ParticleSet, x0: np.ndarray, geometry: PileGeometry, body: RigidBodyMotion, comm
+) -> dict[str, dict]:
+    """How the soil around the lowest helix moves with it, and its pressure (collective).
+
+    For each layer of :data:`HELIX_SOIL_LAYERS`, found in the pile's own frame (the pile's
+    motion undone), and for the soil just outside the rim at the plate's level
+    (``outside_rim``: R < r < R + 0.5 (R − r_s)): the particles, their mean vertical
+    displacement as a fraction of the pile's advance (``advance_fraction``; 1: carried
+    down with the pile, 0: left in place), their mean turn as a fraction of the pile's
+    (``turn_fraction``), their mean pressure −tr(τ)/3 and plastic strain.
+
+    Args:
+        p: The particles now.
+        x0: Their initial positions by global id (:func:`initial_positions`).
+        geometry: The pile (its lowest helix is used).
+        body: The pile's motion (its pose now).
+        comm: The communicator.
+    """
+    g = geometry
+    span, t = g.helix_radius - g.shaft_radius, g.plate_thickness
+    turned, advance = -body.angle, -body.translation[2]
+    u = p.x - x0[p.gid]
+    c, s = math.cos(turned), math.sin(turned)
+    x = p.x
+    # The pile's frame: turn back by the pile's turn (clockwise), lift by its advance.
+    xp = np.column_stack([c * x[:, 0] - s * x[:, 1], s * x[:, 0] + c * x[:, 1], x[:, 2] + advance])
+    r = np.hypot(xp[:, 0], xp[:, 1])
+    theta = np.mod(np.arctan2(xp[:, 1], xp[:, 0]), 2 * math.pi)
+    above = xp[:, 2] - (g.helix_bottoms()[0] + g.pitch / (2 * math.pi) * theta)
+    # Turn of each particle about the axis: the angle between its start and now.
+    phi0 = np.arctan2(x0[p.gid, 1], x0[p.gid, 0])
+    turn = -np.angle(np.exp(1j * (np.arctan2(x[:, 1], x[:, 0]) - phi0)))
+    pressure = -np.trace(p.tau, axis1=1, axis2=2) / 3.0
+    annulus = (r > g.shaft_radius + 0.1 * span) & (r < g.helix_radius - 0.1 * span)
+    annulus &= (theta > 0.3) & (theta < 2 * math.pi - 0.3)
+    selections = {}
+    for name, (lo, hi) in HELIX_SOIL_LAYERS.items():
+        d = above if name.startswith("below") else above - t
+        selections[name] = annulus & (d > lo * span) & (d < hi * span)
+    selections["outside_rim"] = (
+        (r > g.helix_radius) & (r < g.helix_radius + 0.5 * span) & (above > 0.0) & (above < t)
+    )
+    out = {}
+    for name, sel in selections.items():
+        sums = comm.allreduce(
+            np.array(
+                [
+                    sel.sum(),
+                    u[sel, 2].sum(),
+                    turn[sel].sum(),
+                    pressure[sel].sum(),
+                    p.eps_p[sel].sum(),
+                ]
+            ),
+            op=MPI.SUM,
+        )
+        n = max(sums[0], 1.0)
+        out[name] = {
+            "particles": int(sums[0]),
+            "advance_fraction": float(-sums[1] / n / advance) if advance > 0 else None,
+            "turn_fraction": float(sums[2] / n / turned) if turned > 0 else None,
+            "pressure": float(sums[3] / n),
+            "eps_p": float(sums[4] / n),
+        }
+    return out
 
 
 def axial_slab(p: ParticleSet, comm: MPI.Comm, half_width: float) -> dict[str, list]:
