@@ -40,6 +40,8 @@ MESHES = {
     "shaft_finer": ["num_helices=0", "size_shaft=0.0175"],
     "helix_high": ["helix_offset=0.45", "embedment=0.9"],
     "disc_faces": ["pitch=0", "size_faces=0.025"],
+    "helix_faces_0.025": ["size_faces=0.025"],
+    "helix_faces_0.0125": ["size_faces=0.0125"],
 }
 
 # Runs: name -> (demo arguments, mesh of MESHES or None for the demo's own).
@@ -78,11 +80,15 @@ GROUPS["diagnostics"] = {
     "p0.1_AR1_to_1rad": (["--rotation", "1.0", "--max-strain", "0.2"], None),
     "elastic_AR1": (["--c-u", "1000", "--rotation", "0.01"], None),
     "elastic_AR0": (["--c-u", "1000", "--advance-ratio", "0", "--rotation", "0.01"], None),
+    # Where the force acts, and how the soil moves: the faces refined (size_faces).
+    "small_AR1_0.05": (["--rotation", "0.05"], None),
+    "faces_0.025_AR1": (["--rotation", "0.05"], "helix_faces_0.025"),
+    "faces_0.0125_AR1": (["--rotation", "0.05"], "helix_faces_0.0125"),
 }
 """What the helix's vertical force is not: the helix far above the tip, a compressible soil;
 the disc with its faces refined too; the default installation to 1 rad (15 min); and the
 soil kept elastic (c_u = 1000)."""
-ROTATIONS = (0.01, 0.02, 0.03, 0.1, 0.2)
+ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 
 
 def make_mesh(name: str, folder: Path) -> Path:
@@ -149,6 +155,13 @@ def digest(summary: dict, cmd: list[str]) -> dict:
                 name: v[k] for name, v in summary["vertical_force_parts"].items()
             },
         }
+        for key in ("torque_faces", "vertical_force_faces"):  # runs made since faces split
+            if key in summary:
+                row["at"][f"{r:g}"][key] = {
+                    helix: {face: v[k] for face, v in faces.items()}
+                    for helix, faces in summary[key].items()
+                }
+    row["helix_soil"] = summary.get("helix_soil")
     row["series"] = {
         k: summary[k] for k in ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
     }
