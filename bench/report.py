@@ -555,9 +555,11 @@ def _notes(problem: str, data: dict) -> list[str]:
         ]
     if problem == "vane_large":
         return [
-            "`demos/demo_vane_large_rotation.py --no-xdmf --target θ`, F̄, one rank, the "
-            "demo's default schedule (4 steps of 5e-5 rad, 4 of 1e-4, then each 1.5 × the "
-            "last up to 2e-3 rad): from about 4e-3 rad the soil outside the failure "
+            "`demos/demo_vane_large_rotation.py --no-xdmf --target θ --steps S`, F̄, one "
+            "rank: `step_control` `schedule` is the hand-built schedule (4 steps of 5e-5 "
+            "rad, 4 of 1e-4, then each 1.5 × the last up to 2e-3 rad), `adaptive` the steps "
+            "chosen by the solver (the demo's default since 2026-12-19, capped at 2e-3 "
+            "rad): from about 4e-3 rad the soil outside the failure "
             "cylinder streams through the rotating mesh. `children-degree-2` is four "
             "particles per child, `child-centroid` one. The soil fills the mesh, so `mixed` "
             "fills every parent the soil fills, as `filled` does.",

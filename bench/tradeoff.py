@@ -134,13 +134,14 @@ def _vane(mesh, form="Fbar", *, rule="child-centroid", solver="direct", ranks=1,
         + sched["dtheta_late"] * max(sched["steps"] - sched["late_after"], 0)}}  # fmt: skip
 
 
-def _vane_large(integration, rule="children-degree-2", target=VANE_LARGE_TARGET, ranks=1):
+def _vane_large(integration, rule="children-degree-2", target=VANE_LARGE_TARGET, ranks=1,
+                steps="schedule"):  # fmt: skip
     # Standard integration cuts steps past 0.02 rad (about a minute a step): a shorter run.
     target = min(target, 0.03) if integration == "particles" else target
     return {"problem": "vane_large", "ranks": ranks, "settings": {
         "mesh": "layered-small", "formulation": "Fbar", "rule": rule,
         "integration": integration, "ranks": ranks, "target": target,
-        "step_control": "schedule"}}  # fmt: skip
+        "step_control": steps}}  # fmt: skip
 
 
 def _locking(nu, form, n=4):
@@ -217,6 +218,10 @@ def plan(mode: str) -> dict:
         _vane_large("mixed"),
         _vane_large("filled", "child-centroid"),
         _vane_large("mixed", "child-centroid"),
+        # The steps chosen by the solver (the demo's default since 2026-12-19).
+        _vane_large("filled", steps="adaptive"),
+        _vane_large("filled", "child-centroid", steps="adaptive"),
+        _vane_large("mixed", "child-centroid", steps="adaptive"),
     ]
     for n in (2, 4, 8):
         points += [
