@@ -84,6 +84,8 @@ GROUPS["diagnostics"] = {
     "small_AR1_0.05": (["--rotation", "0.05"], None),
     "faces_0.025_AR1": (["--rotation", "0.05"], "helix_faces_0.025"),
     "faces_0.0125_AR1": (["--rotation", "0.05"], "helix_faces_0.0125"),
+    # The grid following the soil: an updated-Lagrangian FE, no particle crossing.
+    "follow_AR1_0.05": (["--grid", "follow", "--rotation", "0.05"], None),
 }
 """What the helix's vertical force is not: the helix far above the tip, a compressible soil;
 the disc with its faces refined too; the default installation to 1 rad (15 min); and the

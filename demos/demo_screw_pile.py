@@ -55,6 +55,7 @@ from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_argumen
 from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.io import write_json
 from fenicsx_mpm.migration import LostParticlesError
+from fenicsx_mpm.motion import FollowBody
 from fenicsx_mpm.pile_mesh import (
     PILE_MESHES,
     create_pile_mesh,
@@ -110,6 +111,13 @@ add(
     help="try a larger step after this many kept steps in a row (0: never)",
 )
 add("--max-compression", type=float, default=0.5)
+add(
+    "--grid",
+    choices=["zoned", "follow"],
+    default="zoned",
+    help="follow: the grid moves with the soil, no particle crossing (an updated-Lagrangian "
+    "FE on the same mesh, for small rotations: a check of the MPM)",
+)
 add("--fixed-ground", action="store_true", help="fix the ground surface (a check of depth)")
 add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: first, last)")
 add("--no-xdmf", action="store_true")
@@ -199,6 +207,7 @@ parameters = {
     "fixed_ground": args.fixed_ground,
     "probe_after": args.probe_after,
     "max_strain": args.max_strain,
+    "grid": args.grid,
 }
 
 
@@ -243,7 +252,11 @@ prob = MPMProblem(
     V=V,
     bcs=bcs,
     formulation=args.formulation,
-    mesh_motion=pile.pile_grid(geometry, body, args.max_compression),
+    mesh_motion=(
+        FollowBody()
+        if args.grid == "follow"
+        else pile.pile_grid(geometry, body, args.max_compression)
+    ),
     gravity=pile.gravity(soil),
     integration=args.integration,
     petsc_options_prefix="pile_",

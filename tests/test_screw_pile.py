@@ -215,3 +215,16 @@ def test_helix_soil_tells_soil_carried_with_the_pile_from_soil_left_in_place():
             assert layer["advance_fraction"] == pytest.approx(expected, abs=1e-9), name
             assert layer["turn_fraction"] == pytest.approx(expected, abs=1e-9), name
             assert layer["pressure"] == pytest.approx(2.0)
+
+
+@pytest.mark.serial
+def test_grid_following_the_soil_crosses_no_particle(tmp_path):
+    _, s = run_demo(
+        DEMO, tmp_path, "--grid", "follow", "--rotation", "0.004", "--dtheta", "0.002",
+        "--no-xdmf", timeout=600,
+    )  # fmt: skip
+    assert s["error"] is None and s["grid"] == "follow"
+    assert s["rotation"][-1] == pytest.approx(0.004, rel=1e-9)
+    assert max(s["particles_crossed"]) == 0  # an updated-Lagrangian FE: the soil keeps its cells
+    assert max(s["lost_particles"]) == 0
+    assert all(np.diff(s["torque"]) > 0) and s["torque"][0] > 0
