@@ -63,6 +63,12 @@ class NewtonHistory:
             trials included.
         predictor: ``"linear"``, ``"extrapolated"`` or ``"none"`` (no prescribed increment:
             Newton from Δu = 0).
+        step_lengths: The multiple of each Newton correction the line search took.
+        switches: Points (all ranks) whose return map changed between elastic and plastic
+            from one iterate to the next, one entry per residual after the first. Where
+            Newton converges only linearly, this shows whether the active set is still
+            moving (the tangent is exact between switches, so without switches the
+            convergence is quadratic).
         converged: Whether the attempt converged.
         reason: Why it failed, if it did.
     """
@@ -73,6 +79,8 @@ class NewtonHistory:
     backtracks: int = 0
     evaluations: int = 0
     predictor: str = "linear"
+    step_lengths: list[float] = field(default_factory=list)
+    switches: list[int] = field(default_factory=list)
     converged: bool = False
     reason: str = ""
 
@@ -104,6 +112,7 @@ def solve_increment(
     if not evaluated:
         system.clear_increment()
     alpha = 0.5  # the step length the line search accepted last (the first trial is 1)
+    plastic = None  # which points were plastic at the last iterate
     try:
         for it in range(options.max_iterations + 2):
             first = lift and it == 0
@@ -114,6 +123,7 @@ def solve_increment(
                 history.residuals.append(norm)
                 if not np.isfinite(norm):
                     raise StepFailure("non-finite out-of-balance force")
+                plastic = _count_switches(system, history, plastic)
                 if norm <= options.rtol or rnorm <= options.atol:
                     history.converged = True
                     return
@@ -132,6 +142,7 @@ def solve_increment(
                 delta = _solve(system, solver, -system.r[system.free])
                 halvings, alpha = _line_search(system, history, delta, norm, options, alpha)
                 history.backtracks += halvings
+                history.step_lengths.append(alpha)
                 evaluated = True
             history.solves += 1
     except StepFailure as err:
@@ -154,6 +165,17 @@ def _start_from(system: StepSystem, guess: np.ndarray | None, history: NewtonHis
         return False
     history.predictor = "extrapolated"
     return True
+
+
+def _count_switches(
+    system: StepSystem, history: NewtonHistory, before: np.ndarray | None
+) -> np.ndarray:
+    """Record how many points changed between elastic and plastic since ``before``."""
+    now = system.plastic_points()
+    if before is not None:
+        local = int(np.count_nonzero(now != before))
+        history.switches.append(system.comm.allreduce(local, op=MPI.SUM))
+    return now
 
 
 def _evaluate(system: StepSystem, history: NewtonHistory) -> None:

@@ -358,6 +358,10 @@ class StepSystem:
         self.K.mult(self._x, self._y)
         return -(self.r[: self.num_owned] + self._y.array)[self.free]
 
+    def plastic_points(self) -> np.ndarray:
+        """Which integration points yielded at the last :meth:`evaluate` (a copy)."""
+        return np.array(self.update["plastic"], dtype=bool)
+
     def strain_increment(self) -> float:
         """The largest spectral norm of ΔF − I over the children integrated, at the current Δu.
 
@@ -373,7 +377,7 @@ class StepSystem:
         order = self.sums.order
         out = {}
         for key, value in (*self.update.items(), ("dFp", self.dFp)):
-            if key == "dtau_ddF" or value is None:
+            if key in ("dtau_ddF", "plastic") or value is None:
                 continue
             arr = np.empty_like(value)
             arr[order] = value
@@ -421,7 +425,7 @@ class StepSystem:
         return self.forms.dF_expr.eval(self.msh, self.cells).reshape(nact * 8, 3, 3)
 
     def _constitutive_update(self, dF: np.ndarray) -> dict:
-        keys = ("tau", "be", "eps_p", "dtau_ddF")
+        keys = ("tau", "be", "eps_p", "dtau_ddF", "plastic")
         own = {} if self._strength is None else {"strength": self._strength}
         if len(self.materials) == 1:
             (mat,) = self.materials.values()
@@ -445,6 +449,7 @@ class StepSystem:
             "be": np.empty((n, 3, 3)),
             "eps_p": np.empty(n),
             "dtau_ddF": np.empty((n, 3, 3, 3, 3)),
+            "plastic": np.empty(n, dtype=bool),
         }
         for mid, mat in self.materials.items():
             sel = self._material == mid

@@ -645,6 +645,13 @@ def test_line_search_keeps_newton_converging_at_a_thin_plastic_band():
     res = np.array(result.residuals)
     assert np.all(np.diff(res) < 0.0) and res[-1] < 1e-9
     assert res[-1] < res[-2] ** 1.5  # the last iteration is a full Newton step: superlinear
+    # One step length per correction, some damped; points switch between elastic and
+    # plastic in the first iterations, none in the last (the quadratic phase).
+    (attempt,) = result.attempts
+    assert len(attempt.step_lengths) == attempt.solves - (attempt.predictor == "linear")
+    assert min(attempt.step_lengths) < 1.0 and attempt.step_lengths[-1] == 1.0
+    assert len(attempt.switches) == len(attempt.residuals) - 1
+    assert sum(attempt.switches) > 0 and attempt.switches[-1] == 0, attempt.switches
     t_lim = 2 * np.pi * 0.05**3 * damped.materials[0].c_u
     # Below the limit torque and the elastic rigid-cylinder line (T/θ ≤ 6.8e4 N m/rad).
     assert 0.45 * t_lim < result.torques["blade"] < 0.5 * t_lim
