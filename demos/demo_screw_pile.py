@@ -20,6 +20,7 @@
 # python demos/demo_screw_pile.py --pitch 0 --advance-ratio 0   # a disc turned in place
 # python demos/demo_screw_pile.py --helices 0 --advance-per-rev 0.63   # a plain shaft, 45°
 # python demos/demo_screw_pile.py --paper              # the finer mesh (meshed with gmsh)
+# python demos/demo_screw_pile.py --grid follow --rotation 0.05   # updated-Lagrangian FE check
 # ```
 #
 # Outputs in `--out`: `summary.json`; `forces.png` (torque and vertical force against
