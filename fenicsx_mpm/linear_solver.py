@@ -31,14 +31,14 @@ DEFAULT_PETSC_OPTIONS: dict[str, str] = {
 
 ITERATIVE_PETSC_OPTIONS: dict[str, object] = {
     "ksp_type": "gmres",
-    "ksp_rtol": 1e-10,
+    "ksp_rtol": 1e-6,
     "ksp_max_it": 2000,
     "ksp_gmres_restart": 200,
     "pc_type": "gamg",
     "pc_gamg_threshold": 0.01,
     "pc_gamg_reuse_interpolation": True,
     "mg_levels_ksp_type": "chebyshev",
-    "mg_levels_pc_type": "jacobi",
+    "mg_levels_pc_type": "sor",
 }
 """GMRES + GAMG with the rigid-body near-nullspace, the default above :data:`DIRECT_MAX_DOFS`."""
 
@@ -82,23 +82,20 @@ class FreeDofSolver:
         opts = default_petsc_options(num_dofs) if petsc_options is None else dict(petsc_options)
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
-        db = PETSc.Options()
-        db.prefixPush(prefix)
-        for k, v in opts.items():
-            db[k] = v
-        db.prefixPop()
+        # Like DOLFINx's problems: the options are this solver's, not the next one's. They
+        # are put back for each set-up (GAMG reads its levels' options only then).
+        self._prefix, self._opts = prefix, opts
+        self._insert_options()
         self.ksp.setFromOptions()
-        # Like DOLFINx's problems: the options are this solver's, not the next one's.
-        db.prefixPush(prefix)
-        for k in opts:
-            del db[k]
-        db.prefixPop()
+        self._remove_options()
         # The rigid-body modes go to the preconditioner actually in use (options given
-        # under the prefix on the command line count too).
+        # under the prefix on the command line count too); GAMG also gets whole nodes.
         self._near_nullspace = self.ksp.getPC().getType() == PETSc.PC.Type.GAMG
         self._operator_size = None
         self._Kff: PETSc.Mat | None = None
         self._b = self._x = None
+        self._is_nodes = self._fixed_rows = None
+        self._pos = None  # positions of the free DOFs in the operator's local rows
         self.solves = 0  # solves so far, and their Krylov iterations
         self.ksp_iterations = 0
 
@@ -118,16 +115,48 @@ class FreeDofSolver:
                 rigid-body modes).
         """
         if self._Kff is None:
-            self._Kff = K.createSubMatrix(is_free, is_free)
+            if self._near_nullspace:
+                self._extract_nodes(K, free_local)
+            else:
+                self._Kff = K.createSubMatrix(is_free, is_free)
+                self._pos = slice(None)
             self._x, self._b = self._Kff.createVecs()
             if self._near_nullspace:
                 self._Kff.setNearNullSpace(self._rigid_body_modes(free_local, nodes))
             if self._operator_size not in (None, self._Kff.getSizes()):
                 self.ksp.reset()  # the active DOFs changed: PETSc cannot resize a used KSP
             self._operator_size = self._Kff.getSizes()
+        elif self._is_nodes is not None:
+            K.createSubMatrix(self._is_nodes, self._is_nodes, submat=self._Kff)
+            self._Kff.zeroRowsColumns(self._fixed_rows, diag=self._fixed_diag)
         else:
             K.createSubMatrix(is_free, is_free, submat=self._Kff)
         self.ksp.setOperators(self._Kff)
+
+    def _extract_nodes(self, K: PETSc.Mat, free_local: np.ndarray) -> None:
+        """The operator on every component of the nodes with a free DOF (block size 3).
+
+        Smoothed aggregation needs the nodes' 3 × 3 blocks: on the free DOFs alone (a
+        roller leaves two components of a node) the aggregates mix components and the
+        coarse operators can lose their diagonal. The constrained components of these
+        nodes are decoupled rows with a diagonal of the free rows' scale.
+        """
+        nodes, inverse = np.unique(free_local // 3, return_inverse=True)
+        self._pos = 3 * inverse + free_local % 3
+        first = K.getOwnershipRange()[0] // 3
+        self._is_nodes = PETSc.IS().createBlock(
+            3, (first + nodes).astype(PETSc.IntType), comm=self.comm
+        )
+        self._Kff = K.createSubMatrix(self._is_nodes, self._is_nodes)
+        start = self._Kff.getOwnershipRange()[0]
+        fixed = np.setdiff1d(np.arange(3 * nodes.size), self._pos)
+        self._fixed_rows = (start + fixed).astype(PETSc.IntType)
+        diag = self._Kff.getDiagonal()
+        total = self.comm.allreduce(float(np.abs(diag.array_r[self._pos]).sum()))
+        count = self.comm.allreduce(int(free_local.size))
+        diag.destroy()
+        self._fixed_diag = total / max(count, 1)
+        self._Kff.zeroRowsColumns(self._fixed_rows, diag=self._fixed_diag)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve with the current operator; ``rhs`` on the owned free DOFs.
@@ -135,12 +164,19 @@ class FreeDofSolver:
         Raises:
             LinearSolveError: If the KSP diverged.
         """
-        self._b.array[:] = rhs
+        if self._is_nodes is not None:
+            self._b.zeroEntries()
+        self._b.array[self._pos] = rhs
+        self._insert_options()
+        try:
+            self.ksp.setUp()
+        finally:
+            self._remove_options()
         self.ksp.solve(self._b, self._x)
         reason = self.ksp.getConvergedReason()
         self.solves += 1
         self.ksp_iterations += self.ksp.getIterationNumber()
-        out = self._x.array.copy()
+        out = self._x.array[self._pos].copy()
         if reason < 0:
             raise LinearSolveError(f"linear solver failed (PETSc reason {reason})")
         return out
@@ -148,9 +184,24 @@ class FreeDofSolver:
     def release(self) -> None:
         """Free the operator at the end of a (sub)step attempt."""
         if self._Kff is not None:
-            for obj in (self._Kff, self._b, self._x):
-                obj.destroy()
-            self._Kff = self._b = self._x = None
+            for obj in (self._Kff, self._b, self._x, self._is_nodes):
+                if obj is not None:
+                    obj.destroy()
+            self._Kff = self._b = self._x = self._is_nodes = self._fixed_rows = None
+
+    def _insert_options(self) -> None:
+        db = PETSc.Options()
+        db.prefixPush(self._prefix)
+        for k, v in self._opts.items():
+            db[k] = v
+        db.prefixPop()
+
+    def _remove_options(self) -> None:
+        db = PETSc.Options()
+        db.prefixPush(self._prefix)
+        for k in self._opts:
+            del db[k]
+        db.prefixPop()
 
     def _rigid_body_modes(self, free_local: np.ndarray, nodes: np.ndarray) -> PETSc.NullSpace:
         x = nodes[free_local // 3]
@@ -168,6 +219,7 @@ class FreeDofSolver:
         modes = []
         for a in basis:
             v = self._Kff.createVecLeft()
-            v.array[:] = a
+            v.zeroEntries()
+            v.array[self._pos] = a
             modes.append(v)
         return PETSc.NullSpace().create(vectors=modes, comm=self.comm)
