@@ -36,6 +36,7 @@ ITERATIVE_PETSC_OPTIONS: dict[str, object] = {
     "ksp_gmres_restart": 200,
     "pc_type": "gamg",
     "pc_gamg_threshold": 0.01,
+    "pc_gamg_agg_nsmooths": 0,
     "pc_gamg_reuse_interpolation": True,
     "mg_levels_ksp_type": "chebyshev",
     "mg_levels_pc_type": "sor",
