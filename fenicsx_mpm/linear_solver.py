@@ -31,7 +31,7 @@ DEFAULT_PETSC_OPTIONS: dict[str, str] = {
 
 ITERATIVE_PETSC_OPTIONS: dict[str, object] = {
     "ksp_type": "gmres",
-    "ksp_rtol": 1e-6,
+    "ksp_rtol": 1e-4,
     "ksp_max_it": 2000,
     "ksp_gmres_restart": 200,
     "pc_type": "gamg",
