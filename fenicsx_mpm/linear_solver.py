@@ -4,8 +4,9 @@ A load step assembles the tangent on all DOFs; only the free ones (nodes of chil
 holding particles, minus constrained components) are unknowns. :class:`FreeDofSolver`
 extracts that sub-matrix once per (sub)step and refills it in place at every Newton
 iteration, so a direct factorisation keeps its symbolic analysis (same pattern) within
-the step. MUMPS LU is the default; with ``pc_type = gamg`` the six rigid-body modes of the
-free nodes are given as the near-nullspace.
+the step. MUMPS LU is the default; with ``pc_type = gamg`` the operator is taken on every
+component of the free nodes (block size 3, the constrained components as decoupled rows)
+and the six rigid-body modes of these nodes are given as the near-nullspace.
 """
 
 from mpi4py import MPI
@@ -41,15 +42,21 @@ ITERATIVE_PETSC_OPTIONS: dict[str, object] = {
     "mg_levels_ksp_type": "chebyshev",
     "mg_levels_pc_type": "sor",
 }
-"""GMRES + GAMG with the rigid-body near-nullspace, the default above :data:`DIRECT_MAX_DOFS`."""
+"""GMRES + GAMG with the rigid-body near-nullspace, the default above :data:`DIRECT_MAX_DOFS`.
+
+Unsmoothed aggregation with Chebyshev/SOR smoothing holds on a perfectly plastic band,
+where smoothed aggregation with Jacobi smoothing needed 3× its elastic iterations; the
+Newton correction is solved to 1e-4 (the Newton tolerance is on the out-of-balance force:
+the paper-scale vane takes the same Newton solves and torques as with MUMPS). Measured in
+``bench/README.md``."""
 
 DIRECT_MAX_DOFS = 400_000
 """Above this many DOFs the default is the iterative solver.
 
 Measured on a 24 GB machine (``bench/README.md``): MUMPS needed 14.9 GB at 350 k DOFs and its
-time per solve grows with slope 1.4, GAMG's with 1.1; on a plastic band (the vane) GAMG
-needs 3× its elastic iterations and MUMPS is 4–9× faster at 58 k DOFs. So MUMPS stays the
-default while its factors fit in memory, and GAMG takes over where they would not."""
+time per solve grows with slope 1.4, GAMG's with 1.1; on a plastic band (the vane, 58 k DOFs)
+GAMG takes 0.85–1.36 of MUMPS's time per solve (1 and 2 ranks). So MUMPS stays the default
+while its factors fit in memory, and GAMG takes over where they would not."""
 
 
 def default_petsc_options(num_dofs: int) -> dict:
