@@ -55,7 +55,7 @@ DIRECT_MAX_DOFS = 400_000
 
 Measured on a 24 GB machine (``bench/README.md``): MUMPS needed 14.9 GB at 350 k DOFs and its
 time per solve grows with slope 1.4, GAMG's with 1.1; on a plastic band (the vane, 58 k DOFs)
-GAMG takes 0.85–1.36 of MUMPS's time per solve (1 and 2 ranks). So MUMPS stays the default
+GAMG takes 1.4 (1 rank) and 1.0 (2 ranks) of MUMPS's time per solve. So MUMPS stays the default
 while its factors fit in memory, and GAMG takes over where they would not."""
 
 
