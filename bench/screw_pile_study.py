@@ -40,6 +40,7 @@ MESHES = {
     "shaft_finer": ["num_helices=0", "size_shaft=0.0175"],
     "helix_high": ["helix_offset=0.45", "embedment=0.9"],
     "disc_faces": ["pitch=0", "size_faces=0.025"],
+    "disc_faces_finer": ["pitch=0", "size_helix=0.00625", "size_faces=0.00625"],
     "helix_faces_0.025": ["size_faces=0.025"],
     "helix_faces_0.0125": ["size_faces=0.0125"],
 }
@@ -77,6 +78,10 @@ GROUPS["diagnostics"] = {
     "nu0.3_AR1": (["--nu", "0.3", "--rotation", "0.03"], None),
     "nu0.3_AR0": (["--nu", "0.3", "--advance-ratio", "0", "--rotation", "0.03"], None),
     "disc_faces": (["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"], "disc_faces"),
+    "disc_faces_finer": (
+        ["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.03"],
+        "disc_faces_finer",
+    ),
     "p0.1_AR1_to_1rad": (["--rotation", "1.0", "--max-strain", "0.2"], None),
     "elastic_AR1": (["--c-u", "1000", "--rotation", "0.01"], None),
     "elastic_AR0": (["--c-u", "1000", "--advance-ratio", "0", "--rotation", "0.01"], None),
