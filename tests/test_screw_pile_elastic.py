@@ -59,8 +59,9 @@ def test_first_elastic_step_matches_plain_fe(advance_ratio):
         assert torques[name] == pytest.approx(fe[name][0], abs=5e-4 * scale_t), name
         assert forces[name] == pytest.approx(fe[name][1], abs=5e-4 * scale_f), name
     torque, force = pile.pile_resultants(result)
-    assert torque == pytest.approx(sum(v[0] for v in fe.values()), rel=5e-4)
     helix, total = fe["helix_0"][1], sum(v[1] for v in fe.values())
+    assert torque == pytest.approx(sum(v[0] for v in fe.values()), rel=5e-4)
+    assert force == pytest.approx(total, abs=5e-4 * scale_f)
     if advance_ratio == 1.0:
         # Pitch-matched but bonded: the soil stuck to the faces goes down with the pile, so
         # the helix needs most of the pile's downward push (sliding faces would need little).
@@ -68,7 +69,6 @@ def test_first_elastic_step_matches_plain_fe(advance_ratio):
     else:
         # Turned in place the helix pulls itself in: an upward force.
         assert helix < 0.0
-    assert math.isfinite(force)
 
 
 def test_helix_face_groups_cover_the_plate_by_its_exact_areas():
