@@ -90,7 +90,11 @@ from fenicsx_mpm import (
 )
 from fenicsx_mpm.boundary import rotation_matrix
 from fenicsx_mpm.forms import iso_element
-from fenicsx_mpm.linear_solver import DEFAULT_PETSC_OPTIONS, ITERATIVE_PETSC_OPTIONS
+from fenicsx_mpm.linear_solver import (
+    DEFAULT_PETSC_OPTIONS,
+    ITERATIVE_PETSC_OPTIONS,
+    NAMED_SOLVERS,
+)
 from fenicsx_mpm.meshes import VANE_TAGS, load_vane_mesh
 from fenicsx_mpm.scenes import vane
 from fenicsx_mpm.subdivision import child_quadrature
@@ -99,7 +103,12 @@ from fenicsx_mpm.subdivision import child_quadrature
 AXIS, CENTRE = vane.AXIS, vane.CENTRE
 E, NU, RHO_Y = vane.E, vane.NU, vane.RHO_Y
 
-SOLVERS = {"direct": dict(DEFAULT_PETSC_OPTIONS), "iterative": ITERATIVE_PETSC_OPTIONS}
+SOLVERS = {
+    "direct": dict(DEFAULT_PETSC_OPTIONS),  # MUMPS in GMRES, factors kept within a step
+    "direct_each": NAMED_SOLVERS["direct_each"],  # a MUMPS factorisation at every solve
+    "iterative": ITERATIVE_PETSC_OPTIONS,
+}
+SOLVER_GROUPS = {"both": ["direct", "iterative"], "direct_both": ["direct", "direct_each"]}
 
 # Parts of MPMProblem.timings; "search" is measured inside "particle_update", "step" is
 # the whole load step. "set_operator" and "ksp" (this benchmark's) split "solve".
@@ -189,7 +198,14 @@ def parse_args() -> argparse.Namespace:
         help="steps ending past this rotation (rad) count as the plateau",
     )
     parser.add_argument("--formulation", choices=["F", "Fbar", "both"], default="both")
-    parser.add_argument("--solver", choices=["direct", "iterative", "both"], default="direct")
+    parser.add_argument(
+        "--solver",
+        choices=[*SOLVERS, *SOLVER_GROUPS],
+        default="direct",
+        help="direct: MUMPS, its factors kept within a step; direct_each: a factorisation "
+        "per solve; iterative: GMRES + GAMG; both: direct and iterative; direct_both: "
+        "direct and direct_each",
+    )
     parser.add_argument("--predictor", choices=["extrapolated", "linear"], default="extrapolated")
     parser.add_argument(
         "--max-iterations", type=int, default=40, help="Newton iterations per attempt"
@@ -671,7 +687,7 @@ def main() -> None:
         increments = np.array(args.increments)
     else:
         increments = vane.increments(args.steps, args.dtheta, args.dtheta_late, args.late_after)
-    solvers = ["direct", "iterative"] if args.solver == "both" else [args.solver]
+    solvers = SOLVER_GROUPS.get(args.solver, [args.solver])
     formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulation]
     material = HenckyVonMises(E=E, nu=NU, rho_y=RHO_Y)
     T_lim = vane.torque_limit(material)

@@ -55,6 +55,7 @@ from fenicsx_mpm.checkpoint import CheckpointError
 from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
 from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.io import write_json
+from fenicsx_mpm.linear_solver import NAMED_SOLVERS
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import FollowBody
 from fenicsx_mpm.pile_mesh import (
@@ -104,6 +105,9 @@ add(
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
 add("--integration", choices=INTEGRATIONS, default="mixed", help="mixed: the ground is free")
 add("--rule", default="child-centroid")
+add("--solver", choices=sorted(NAMED_SOLVERS), default="direct",
+    help="direct: MUMPS, a step's factors kept for its later iterates; direct_each: a "
+    "factorisation per Newton solve; superlu_dist; iterative: GMRES + GAMG")  # fmt: skip
 add("--max-strain", type=float, default=0.1, help="bound on the children's strain per step")
 add(
     "--probe-after",
@@ -209,6 +213,7 @@ parameters = {
     "probe_after": args.probe_after,
     "max_strain": args.max_strain,
     "grid": args.grid,
+    "solver": args.solver,
 }
 
 
@@ -260,6 +265,7 @@ prob = MPMProblem(
     ),
     gravity=pile.gravity(soil),
     integration=args.integration,
+    petsc_options=NAMED_SOLVERS[args.solver],
     petsc_options_prefix="pile_",
     on_lost="drop",  # counted and reported
     max_iterations=30,
@@ -390,6 +396,9 @@ def steady(values: list[float], estimate: list[float]) -> dict:
 
 
 section = pile.axial_slab(prob.particles, comm, 0.5 * geometry.size_shaft)
+# Where the time went, by part of a step (the slowest rank's seconds).
+timings = {k: float(comm.allreduce(prob.timings.get(k, 0.0), op=MPI.MAX))
+           for k in sorted(set().union(*comm.allgather(set(prob.timings))))}  # fmt: skip
 helix_soil = (
     pile.helix_soil(prob.particles, x0, geometry, body, comm) if geometry.num_helices else None
 )
@@ -406,6 +415,7 @@ if run.rank0:
             else None,
         },
         "helix_soil": helix_soil,
+        "timings": timings,
         **run.restart_record({"pile": rec}, restarts),
         "error": rec["failed"],
     }

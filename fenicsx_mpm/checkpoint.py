@@ -405,6 +405,7 @@ def write_checkpoint(prob, folder: str | Path, *, user_data: Any = None) -> Path
                 "num_particles": int(num_particles),
                 "angle": float(motion.angle) if hasattr(motion, "angle") else None,
                 "motion_state": _motion_state(prob),
+                "linear_solver_state": prob.linear_solver.state(),
                 "last_grid_rotation": None
                 if prob._last_grid_rotation is None
                 else np.asarray(prob._last_grid_rotation).tolist(),
@@ -629,6 +630,8 @@ def restore_checkpoint(prob, folder: str | Path) -> Any:
     rotation = manifest["last_grid_rotation"]
     prob._last_grid_rotation = None if rotation is None else np.asarray(rotation, np.float64)
     prob.step_index = int(manifest["step"])
+    # Where reusing old factors paid (absent from checkpoints written before it was kept).
+    prob.linear_solver.set_state(manifest.get("linear_solver_state", {}))
     lost, counts = parts[0]["lost_gids"], parts[0]["lost_counts"]
     prob.lost_gids = np.split(lost, np.cumsum(counts)[:-1]) if counts.size else []
     return manifest["user_data"]

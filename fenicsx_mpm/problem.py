@@ -178,8 +178,10 @@ class MPMProblem:
             (:class:`~fenicsx_mpm.motion.RigidRotation`, :class:`~fenicsx_mpm.motion.RigidGrid`,
             :class:`~fenicsx_mpm.motion.ZonedGrid`).
         gravity: Body force per unit mass, ``shape=(3,)``, or ``None``.
-        petsc_options: PETSc options of the linear solver (default: MUMPS LU up to
-            :data:`~fenicsx_mpm.linear_solver.DIRECT_MAX_DOFS` DOFs, GMRES + GAMG above).
+        petsc_options: PETSc options of the linear solver (default: MUMPS LU inside GMRES,
+            a step's factors kept for its later Newton solves, up to
+            :data:`~fenicsx_mpm.linear_solver.DIRECT_MAX_DOFS` DOFs, GMRES + GAMG above;
+            ``ksp_type: preonly`` factorises at every solve).
         petsc_options_prefix: Options prefix, as for DOLFINx problems.
         rtol: Tolerance on the normalised out-of-balance force.
         atol: Absolute tolerance on the out-of-balance force (for load-free steps).

@@ -25,7 +25,7 @@ import dolfinx.fem
 from fenicsx_mpm.boundary import DisplacementBC, fixed, prescribed_motion, prescribed_rotation
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import PARTICLE_FIELDS, MeshWriter, ParticleWriter, offscreen_pyvista
-from fenicsx_mpm.linear_solver import ITERATIVE_PETSC_OPTIONS
+from fenicsx_mpm.linear_solver import NAMED_SOLVERS
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import VANE_TAGS
 from fenicsx_mpm.motion import RigidBodyMotion
@@ -46,20 +46,7 @@ CENTRE = np.zeros(3)
 E, NU, RHO_Y = 1e8, 0.3, np.sqrt(3.0) * 1e4
 """The clay of the paper: Young's modulus (Pa), Poisson's ratio, ρ_y = √2 c_u (Pa)."""
 
-SOLVERS: dict[str, dict | None] = {
-    "direct": None,  # MUMPS LU, the problem's default
-    # SuperLU_dist LU: on several ranks, unlike MUMPS, bit-reproducible from run to run, so
-    # a parallel restart can be compared with an uninterrupted run to round-off.
-    "superlu_dist": {
-        "ksp_type": "preonly",
-        "pc_type": "lu",
-        "pc_factor_mat_solver_type": "superlu_dist",
-    },
-    # GMRES + GAMG, the interpolation not reused between set-ups.
-    "iterative": {
-        k: v for k, v in ITERATIVE_PETSC_OPTIONS.items() if k != "pc_gamg_reuse_interpolation"
-    },
-}
+SOLVERS = NAMED_SOLVERS
 """PETSc options of the demos' ``--solver`` choices (``None``: the problem's default)."""
 
 PROFILE_EDGES = np.linspace(0.5, 2.0, 76) * R_V
