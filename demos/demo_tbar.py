@@ -27,6 +27,7 @@
 # python demos/demo_tbar.py                      # default mesh, 2 D of travel
 # mpiexec -n 2 python demos/demo_tbar.py         # the same on two ranks
 # python demos/demo_tbar.py --paper              # the finer mesh, steps of 0.01 D
+# python demos/demo_tbar.py --step-control adaptive   # steps chosen by the solver
 # ```
 #
 # Outputs in `--out`: `summary.json`, `tbar_N.png` (N against travel; eps_p around the
@@ -37,9 +38,12 @@
 # cylinder's condition, from 0), `plateau_from` (in D), `plateau_min`, `plateau_max`,
 # `plateau_mean` (N from `plateau_from` on), `within_3pct`, `lost_particles`,
 # `particles_crossed` (per step), `volume_change` (total particle volume / initial − 1, per
-# step), `newton_solves`, `cuts`, `step_time` (s, per step), `run_time`, `mesh`, `parents`,
+# step), `newton_solves`, `cuts`, `step_size` (advance of each step, in D), `step_reason`
+# (why the step has its size: `schedule`, `target`, or the controller's reasons),
+# `step_time` (s, per step), `run_time`, `mesh`, `parents`,
 # `particles`, `ranks`, `diameter`, `c_u`, `E`, `nu`, `thickness`, `slab_half_width`,
 # `travel`, `step`, `early_step`, `early_travel`, `formulation`, `integration`, `rule`,
+# `step_control`, `target_solves`, `max_solves`, `max_strain`, `min_step`,
 # `zone_stretch` (lengths of the zones behind and ahead, current / initial, at the end),
 # `failed` (why the run stopped, or null; the demo then exits with status 1),
 # `restarted_from`, `checkpoints`.
@@ -54,7 +58,14 @@ from mpi4py import MPI
 import numpy as np
 
 from fenicsx_mpm.checkpoint import CheckpointError
-from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
+from fenicsx_mpm.demo_cli import (
+    ArgumentErrors,
+    DemoRun,
+    adaptive_steps,
+    add_checkpoint_arguments,
+    add_step_control_arguments,
+    check_step_control,
+)
 from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import write_json
@@ -63,6 +74,7 @@ from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import ZonedGrid
 from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
 from fenicsx_mpm.scenes import tbar
+from fenicsx_mpm.step_control import FixedSteps, solve_to
 from fenicsx_mpm.tbar_mesh import TBAR_DEFAULTS, TBAR_MESHES, TBAR_TAGS, load_tbar_mesh
 
 # %%
@@ -77,6 +89,13 @@ add("--travel", type=float, default=2.0, help="distance dragged, in D")
 add("--step", type=float, help="advance per load step, in D (0.02; 0.01 with --paper)")
 add("--early-step", type=float, help="step up to --early-travel (0.02; 0.005 with --paper)")
 add("--early-travel", type=float, help="travel in early steps, in D (0.1; 0.05 with --paper)")
+add("--min-step", type=float, default=1e-3, help="adaptive: smallest advance per step, in D")
+add_step_control_arguments(
+    parser,
+    target_solves=6,
+    max_solves=10,
+    schedule="--early-step up to --early-travel, then --step (the largest step)",
+)
 add("--slab", type=float, default=TBAR_DEFAULTS["half_width"], help="w: |x - x_c| ≤ w moves")
 add("--plateau-from", type=float, default=0.5, help="travel from which N is judged, in D")
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
@@ -106,7 +125,8 @@ form = args.formulation
 
 # %%
 keys = ("diameter", "c_u", "E", "nu", "travel", "step", "early_step", "early_travel")
-keys += ("formulation", "integration", "rule")
+keys += ("formulation", "integration", "rule", "step_control", "target_solves", "max_solves")
+keys += ("max_strain", "min_step")
 parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
 parameters["slab_half_width"] = args.slab
 parameters["N_exact"], parameters["N_smooth"] = tbar.N_ROUGH, tbar.N_SMOOTH
@@ -121,6 +141,9 @@ for flag in ("--diameter", "--c-u", "--E", "--travel", "--step", "--early-step",
     errors.positive(flag, getattr(args, flag[2:].replace("-", "_")))
 errors.need(args.early_travel >= 0.0, "--early-travel", "≥ 0", args.early_travel)
 errors.need(-1.0 < args.nu < 0.5, "--nu", "in (-1, 0.5)", args.nu)
+errors.positive("--min-step", args.min_step)
+errors.need(args.min_step <= args.step, "--min-step", "≤ --step", args.min_step)
+check_step_control(errors, args)
 errors.at_least("--max-iterations", args.max_iterations, 1)
 errors.at_least("--write-every", args.write_every, 0)
 errors.at_least("--checkpoint-every", args.checkpoint_every, 0)
@@ -128,9 +151,10 @@ errors.restart_folder(args.restart)
 errors.rule("--rule", args.rule)
 run.check_input(errors, refused)
 advances = tbar.increments(args.travel, args.step, args.early_step, args.early_travel)
-steps = len(advances)
+adaptive = args.step_control == "adaptive"
+steps = None if adaptive else len(advances)  # adaptive: as many as the solver takes
 restarts = run.find_restarts(
-    args.restart, [form], steps, refused, checkpoint_every=args.checkpoint_every
+    args.restart, [form], steps or 10**9, refused, checkpoint_every=args.checkpoint_every
 )
 try:
     msh, cell_tags, facet_tags = load_tbar_mesh(comm, args.mesh, diameter=args.diameter)
@@ -143,7 +167,7 @@ num_parents = msh.topology.index_map(3).size_global
 material = HenckyVonMises(E=args.E * args.c_u, nu=args.nu, rho_y=np.sqrt(2.0) * args.c_u)
 run.log(
     f"mesh {args.mesh}: {num_parents} parents, L = {thickness:.4g}, c_u = {material.c_u:.4g}, "
-    f"{steps} steps to {args.travel} D, N_exact = {tbar.N_ROUGH:.4f}"
+    f"{steps or 'adaptive'} steps to {args.travel} D, N_exact = {tbar.N_ROUGH:.4f}"
 )
 
 # %% [markdown]
@@ -159,7 +183,7 @@ run.log(
 t0 = time.perf_counter()
 V = displacement_space(msh)
 body = tbar.cylinder_body()
-tbar.set_advance(body, advances[0] * D)
+tbar.set_advance(body, args.step * D)  # the nominal step: a step of size s advances s --step
 particles = create_particles(msh, args.rule, cell_tags=cell_tags, tags=TBAR_TAGS["soil"])
 try:
     grid = ZonedGrid(body, (-args.slab * D, args.slab * D))
@@ -189,13 +213,25 @@ rec = {
     "lost_particles": [0],
     "newton_solves": [],
     "cuts": [],
+    "step_size": [],
+    "step_reason": [],
     "failed": None,
 }
-first = restarts.get(form, 0) + 1
-if form in restarts:  # the conditions of the checkpoint's step, then its state
-    tbar.set_advance(body, advances[first - 2] * D)
-    rec = prob.restore(run.restart_folder(form))["record"]
-    run.log(f"{form}: restarted after step {first - 1}")
+if adaptive:
+    controller = adaptive_steps(
+        args, initial=args.early_step / args.step, min_size=args.min_step / args.step, max_size=1.0
+    )
+else:
+    controller = FixedSteps(advances / args.step)
+if form in restarts:  # the checkpoint's state, its record and its controller
+    data = prob.restore(run.restart_folder(form))
+    rec = data["record"]
+    done = len(rec["newton_solves"])
+    rec.setdefault("step_size", advances[:done].tolist())  # a checkpoint of a schedule run
+    rec.setdefault("step_reason", ["schedule"] * done)
+    controller.set_state(data.get("controller", {"taken": done}))
+    run.log(f"{form}: restarted after step {done}")
+first = len(rec["newton_solves"]) + 1
 writer = None
 if not args.no_xdmf:
     writer = tbar.TbarWriter(args.out / "mesh.xdmf", args.out / "particles.xdmf", msh, particles)
@@ -208,8 +244,11 @@ if not args.no_xdmf:
 # The cylinder advances by `--early-step` up to `--early-travel`, then by `--step` per load
 # step (both 0.02 D by default: the soil reaches its limit within 0.02–0.04 D, and with
 # steps of 0.05 D Newton stalls: the first layer of children at the cylinder, 0.025–0.07 D
-# thick, would be sheared by more than its own thickness in one step). After each step the
-# resistance factor is $N = F / (c_u D L)$.
+# thick, would be sheared by more than its own thickness in one step). With
+# `--step-control adaptive` the solver chooses each advance instead, from `--early-step`,
+# growing while Newton needs fewer than `--target-solves` solves, never above `--step`
+# (`fenicsx_mpm.step_control`). After each step the resistance factor is
+# $N = F / (c_u D L)$.
 
 
 # %%
@@ -236,14 +275,9 @@ def write_summary(run_time: float) -> dict | None:
     return summary
 
 
-for k in range(first, steps + 1):
-    tbar.set_advance(body, advances[k - 1] * D)
-    try:
-        result = prob.solve_step()
-    except (ConvergenceError, LostParticlesError, ValueError) as err:
-        rec["failed"] = f"step {k}: {err}"  # (a ValueError: squeezed past max_compression)
-        run.log(rec["failed"])
-        break
+def step_done(result, choice) -> None:
+    """Record a converged step; write, checkpoint and report as due."""
+    k = len(rec["newton_solves"]) + 1
     force = float(result.axial_forces["cylinder"])
     now = tbar.soil_totals(prob.particles, comm)
     travel = float(body.translation @ tbar.DIRECTION) / D
@@ -255,22 +289,42 @@ for k in range(first, steps + 1):
     rec["lost_particles"].append(int(start[2] - now[2]))
     rec["newton_solves"].append(result.iterations)
     rec["cuts"].append(result.cuts)
+    rec["step_size"].append(result.size * args.step)
+    rec["step_reason"].append(choice.reason)
     rec.setdefault("step_time", []).append(result.wall_time)
     write_summary(time.perf_counter() - t0)
     run.log(
         f"step {k:3d} travel {travel:6.3f} D: N = {force / scale:7.4f} "
         f"({force / scale / tbar.N_ROUGH:6.4f} N_exact), Newton {result.iterations}, cuts "
-        f"{result.cuts}, crossed {result.particles_crossed}, lost {int(start[2] - now[2])}"
+        f"{result.cuts}, step {result.size * args.step:.3g} D ({choice.reason}), crossed "
+        f"{result.particles_crossed}, lost {int(start[2] - now[2])}"
     )
+    last = travel >= args.travel * (1.0 - 1e-9)
     m = args.write_every
-    if writer and ((m > 0 and k % m == 0) or k == steps):
+    if writer and ((m > 0 and k % m == 0) or last):
         writer.write(prob, travel)
-    if run.checkpoint_due(k, steps):
-        try:
-            prob.checkpoint(run.checkpoint_folder(form), user_data={"record": rec})
-        except CheckpointError as err:
-            rec["failed"] = f"checkpoint after step {k}: {err}"
-            break
+    if run.checkpoint_due(k, k if last else -1):
+        prob.checkpoint(
+            run.checkpoint_folder(form),
+            user_data={"record": rec, "controller": controller.state()},
+        )
+
+
+try:
+    solve_to(
+        prob,
+        args.travel / args.step,
+        controller,
+        start=rec["displacement"][-1] / args.step,
+        callback=step_done,
+        progress=False,  # each step is logged
+    )
+except (ConvergenceError, LostParticlesError, ValueError, CheckpointError) as err:
+    # (a ValueError: squeezed past max_compression, refused before the step's work)
+    what = "checkpoint after step" if isinstance(err, CheckpointError) else "step"
+    k = len(rec["newton_solves"]) + (0 if isinstance(err, CheckpointError) else 1)
+    rec["failed"] = f"{what} {k}: {err}"
+    run.log(rec["failed"])
 run_time = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
 slab = tbar.section_slab(prob.particles, comm)
 

@@ -53,12 +53,20 @@ import numpy as np
 import dolfinx.fem
 
 from fenicsx_mpm.checkpoint import CheckpointError
-from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
+from fenicsx_mpm.demo_cli import (
+    ArgumentErrors,
+    DemoRun,
+    adaptive_steps,
+    add_checkpoint_arguments,
+    add_step_control_arguments,
+    check_step_control,
+)
 from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import MeshWriter, ParticleWriter, write_json
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import create_five_tet_cube
 from fenicsx_mpm.scenes import stretch
+from fenicsx_mpm.step_control import FixedSteps
 
 # %%
 parser = argparse.ArgumentParser(
@@ -71,7 +79,10 @@ add("--nu", type=float, default=0.0, help="Poisson's ratio")
 add("--rho-y", type=float, default=400.0, help="yield strength ρ_y = ‖dev τ‖")
 add("--edge", type=float, default=2.0, help="cube edge")
 add("--du", type=float, default=0.4, help="top displacement per load step")
-add("--steps", type=int, default=10, help="load steps")
+add("--steps", type=int, default=10, help="load steps (adaptive: the load, in steps of --du)")
+add_step_control_arguments(
+    parser, schedule="--steps steps of --du (the largest step with adaptive)", target_solves=4
+)
 add("--paper", action="store_true", help="paper-scale run (20 load steps)")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
 add("--rule", default="paper11", help="particle rule: paper11, paper11-split, child-centroid, …")
@@ -101,7 +112,8 @@ tau_y = float(np.sqrt(1.5) * args.rho_y)
 parameters = {"E": args.E, "nu": args.nu, "rho_y": args.rho_y, "tau_y": tau_y}
 parameters["stretch_yield"] = float(np.exp(tau_y / args.E)) if args.E > 0 else None
 parameters |= {"edge": args.edge, "du": args.du, "steps": args.steps, "rule": args.rule}
-parameters["ranks"] = comm.size
+parameters |= {k: getattr(args, k) for k in ("step_control", "target_solves", "max_solves")}
+parameters |= {"max_strain": args.max_strain, "ranks": comm.size}
 errors = ArgumentErrors()
 errors.positive("--E", args.E)
 errors.need(-1.0 < args.nu < 0.5, "--nu", "in (-1, 0.5)", args.nu)
@@ -110,6 +122,7 @@ for flag in ("--edge", "--du"):
     errors.positive(flag, getattr(args, flag[2:]))
 errors.at_least("--steps", args.steps, 1)
 errors.positive("--rtol", args.rtol)
+check_step_control(errors, args)
 errors.at_least("--checkpoint-every", args.checkpoint_every, 0)
 errors.restart_folder(args.restart)
 for flag, rules in (("--rule", [args.rule]), ("--compare", compare_rules)):
@@ -119,8 +132,12 @@ refused = {"parameters": parameters, "children_occupancy": None, "formulations":
 refused |= {"paper_claim": None, "rule_comparison": {}, "run_time_s": 0.0}
 run.check_input(errors, lambda reason: refused)
 material = HenckyVonMises(E=args.E, nu=args.nu, rho_y=args.rho_y)
+adaptive = args.step_control == "adaptive"
 restarts = run.find_restarts(
-    args.restart, formulations, args.steps, checkpoint_every=args.checkpoint_every
+    args.restart,
+    formulations,
+    10**9 if adaptive else args.steps,  # adaptive: as many as the solver takes
+    checkpoint_every=args.checkpoint_every,
 )
 
 # %% [markdown]
@@ -130,7 +147,10 @@ restarts = run.find_restarts(
 # (``mesh_motion="follow"``: the grid moves with the body, the top face stays a face of the
 # grid) and the rollers and top displacement, and records the statistics of τ₂₂ over the
 # particles after every step. The demo adds the output: XDMF series of the particles and
-# the grid displacement, and a checkpoint every ``--checkpoint-every`` steps.
+# the grid displacement, and a checkpoint every ``--checkpoint-every`` steps. With
+# ``--step-control adaptive`` the first formulation's steps are chosen by the solver (from a
+# tenth of ``--du``, never larger than ``--du``) and the second takes the same steps, so that
+# the two are compared at the same stretches.
 
 # %%
 t0 = time.perf_counter()
@@ -140,11 +160,22 @@ runs, results = {}, {}
 scene = {"edge": args.edge, "du": args.du, "rtol": args.rtol}
 
 
-def main_run(form: str) -> stretch.StretchRun:
+def step_controller(sizes_of_first: list[float] | None):
+    """Steps of ``--du``; chosen by the solver; or the first formulation's steps again."""
+    if not adaptive:
+        return FixedSteps([1.0])
+    if sizes_of_first:
+        return FixedSteps(sizes_of_first)
+    return adaptive_steps(args, initial=0.1, min_size=1e-3, max_size=1.0)
+
+
+def main_run(form: str, sizes_of_first: list[float] | None) -> stretch.StretchRun:
     """Stretch the cube with ``--rule`` and one formulation, with XDMF output and checkpoints."""
     r = stretch.StretchRun(comm, material, form, args.rule, **scene)
+    controller = step_controller(sizes_of_first)
     if form in restarts:
-        r.restore(run.restart_folder(form))
+        data = r.restore(run.restart_folder(form)) or {}
+        controller.set_state(data.get("controller", {"taken": r.prob.step_index}))
     pw = ParticleWriter(comm, args.out / f"particles_{form}.xdmf")
     mw = MeshWriter(args.out / f"mesh_{form}.xdmf", r.prob.msh)
     u = dolfinx.fem.Function(r.prob.V, name="u")
@@ -155,21 +186,24 @@ def main_run(form: str) -> stretch.StretchRun:
         mw.write(t, [u])
 
     def after_step(result) -> None:
-        write(float(result.step))
-        if run.checkpoint_due(result.step, args.steps):
-            data = {"steps": r.steps} if comm.rank == 0 else None
-            r.prob.checkpoint(run.checkpoint_folder(form), user_data=data)
+        write(r.load)
+        last = r.load >= args.steps * (1 - 1e-9)
+        if run.checkpoint_due(result.step, result.step if last else -1):
+            data = {"steps": r.steps, "load": r.load, "controller": controller.state()}
+            r.prob.checkpoint(run.checkpoint_folder(form), user_data=data)  # rank 0's is kept
 
-    write(float(r.prob.step_index))
-    r.solve(args.steps, callback=after_step, progress=not args.no_progress)
+    write(r.load)
+    r.solve(args.steps, callback=after_step, progress=not args.no_progress, controller=controller)
     pw.close()
     mw.close()
     return r
 
 
 for form in formulations:
+    first = results[formulations[0]]["steps"] if results and comm.rank == 0 else None
+    sizes = comm.bcast([d["size"] for d in first] if first else None, root=0)
     try:
-        runs[form] = main_run(form)
+        runs[form] = main_run(form, sizes)
     except CheckpointError as err:  # nothing of the checkpoint is changed
         run.fail(f"--restart: {err}", {"parameters": parameters, "formulations": results})
     results[form] = runs[form].statistics()
@@ -183,7 +217,10 @@ for form in formulations:
 
 # %%
 others = [rule for rule in compare_rules if rule != args.rule]
-kw = {"steps": args.steps, **scene}
+sizes = comm.bcast(
+    [d["size"] for d in results[formulations[0]]["steps"]] if comm.rank == 0 else None, root=0
+)
+kw = {"steps": sizes if adaptive else args.steps, **scene}
 comparison = stretch.rule_comparison(material, others, formulations, **kw)
 claim = stretch.paper_claim(results, material) if comm.rank == 0 else None
 elapsed = time.perf_counter() - t0
@@ -225,7 +262,7 @@ if comm.rank == 0:
     fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 4.2), squeeze=False)
     ustep = np.linspace(0.0, args.steps, 400)
     for ax, (form, r) in zip(axes[0], results.items(), strict=True):
-        k = np.array([0] + [d["step"] for d in r["steps"]])
+        k = np.array([0] + [d["load"] for d in r["steps"]])
         keys = ("tau22_min", "tau22_max", "tau22_q25", "tau22_q75", "tau22_mean")
         lo, hi, q25, q75, mean = (np.array([0.0] + [d[c] for d in r["steps"]]) for c in keys)
         ax.fill_between(k, lo, hi, color="C0", alpha=0.2, label="range")
@@ -234,7 +271,7 @@ if comm.rank == 0:
         exact = stretch.analytical_tau22(1.0 + ustep * args.du / args.edge, material)
         ax.plot(ustep, exact, "k--", label="analytical")
         ax.set_title(f"{'F̄-patch' if form == 'Fbar' else 'F (unmodified)'}, rule {args.rule}")
-        ax.set(xlabel="load step", ylabel="τ₂₂")
+        ax.set(xlabel="u / Δu (load steps of --du)", ylabel="τ₂₂")
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()

@@ -28,6 +28,7 @@ import numpy as np
 from fenicsx_mpm.checkpoint import CheckpointError, find_checkpoint, read_manifest
 from fenicsx_mpm.generation import particle_rule
 from fenicsx_mpm.io import check_writable_folder, exit_failed
+from fenicsx_mpm.step_control import AdaptiveSteps
 
 Refused = Callable[[str], dict[str, Any] | None] | None
 """Makes the summary.json of an input refused for a reason (``None``: write none)."""
@@ -84,6 +85,66 @@ def add_checkpoint_arguments(parser: argparse.ArgumentParser, runs: str = "runs"
         metavar="PATH",
         help=f"continue the {runs} from the checkpoints in PATH (a previous OUT, or one "
         "checkpoint folder) up to --steps in all; a formulation without one starts afresh",
+    )
+
+
+STEP_CONTROLS = ("schedule", "adaptive")
+"""``--step-control``: the demo's own steps, or steps chosen by the solver."""
+
+
+def add_step_control_arguments(
+    parser: argparse.ArgumentParser,
+    *,
+    default: str = "schedule",
+    target_solves: int = 4,
+    max_solves: int | None = None,
+    schedule: str = "the demo's steps",
+) -> None:
+    """Add ``--step-control``, ``--target-solves``, ``--max-solves``, ``--max-strain``.
+
+    With ``--step-control adaptive`` an :class:`~fenicsx_mpm.step_control.AdaptiveSteps`
+    chooses each step's size (:func:`adaptive_steps`); the demo gives it the first, the
+    smallest and the largest size.
+
+    Args:
+        parser: The demo's parser.
+        default: The default of ``--step-control``.
+        target_solves: The default of ``--target-solves``.
+        max_solves: The default of ``--max-solves`` (``None``: ``--target-solves``).
+        schedule: What ``schedule`` means in this demo, for the help text.
+    """
+    add = parser.add_argument
+    add("--step-control", choices=STEP_CONTROLS, default=default,
+        help=f"schedule: {schedule}; adaptive: the solver chooses each step "
+        "(fenicsx_mpm.step_control.AdaptiveSteps)")  # fmt: skip
+    add("--target-solves", type=int, default=target_solves,
+        help="adaptive: Newton solves per step aimed at (fewer grow the step)")  # fmt: skip
+    add("--max-solves", type=int, default=max_solves,
+        help="adaptive: more Newton solves shrink the step (none: --target-solves)")  # fmt: skip
+    add("--max-strain", type=float, default=0.0,
+        help="adaptive: bound on the children's strain per step (0: none)")  # fmt: skip
+
+
+def check_step_control(errors: "ArgumentErrors", args: argparse.Namespace) -> None:
+    """Check the arguments of :func:`add_step_control_arguments`."""
+    errors.at_least("--target-solves", args.target_solves, 1)
+    if args.max_solves is not None:
+        errors.at_least("--max-solves", args.max_solves, args.target_solves)
+    ok = bool(np.isfinite(args.max_strain)) and args.max_strain >= 0.0
+    errors.need(ok, "--max-strain", "finite and ≥ 0", args.max_strain)
+
+
+def adaptive_steps(
+    args: argparse.Namespace, *, initial: float, min_size: float, max_size: float
+) -> AdaptiveSteps:
+    """The controller of ``--step-control adaptive``, sizes in nominal load steps."""
+    return AdaptiveSteps(
+        initial=initial,
+        min_size=min_size,
+        max_size=max_size,
+        target_solves=args.target_solves,
+        max_solves=args.max_solves,
+        max_strain=args.max_strain or None,
     )
 
 

@@ -96,7 +96,10 @@ class AdaptiveSteps(StepController):
     ``f_n = growth`` if ``n < target_solves``, ``1`` if ``target_solves ≤ n ≤ max_solves``,
     else ``max(shrink, target_solves / n)``; and ``f_e = 0.9 max_strain / e`` when that is the
     smaller (the strain of a step grows with its size, so the bound is kept without a
-    failed attempt). A step that had to be cut continues from the size that converged.
+    failed attempt). A step that had to be cut continues from the size that converged. A
+    step trimmed to land on the target leaves the proposal as it was (unless Newton needed
+    too many solves even so), so that a run continued to a further target takes the steps
+    it would have taken in one go.
 
     With ``probe_after = k``, after ``k`` kept steps in a row the next is ``growth`` times
     larger (``"probe"``). Where particles cross cells at every step Newton's solves hardly
@@ -194,7 +197,7 @@ class AdaptiveSteps(StepController):
 
     def accept(self, result) -> None:  # noqa: D102
         size = result.size
-        probed = getattr(getattr(result, "choice", None), "reason", None) == "probe"
+        probed = reason_of(result) == "probe"
         if result.cuts:
             converged = [a.fraction for a in result.attempts if a.converged]
             self._after_probe(probed, worked=False)
@@ -202,6 +205,8 @@ class AdaptiveSteps(StepController):
             self._next = StepChoice(self._clip(min(converged)), "cut")
             return
         n = result.iterations
+        if reason_of(result) == "target" and size < self._next.size and n <= self.max_solves:
+            return  # a step trimmed to land on the target says nothing of a full one
         if n < self.target_solves:
             factor, reason = self.growth, "grow"
         elif n <= self.max_solves:
@@ -227,6 +232,11 @@ class AdaptiveSteps(StepController):
         """Back off after a probe that needed too many solves; reset after one that did not."""
         if probed and self.probe_after is not None:
             self._wait = self.probe_after if worked else min(2 * self._wait, 64 * self.probe_after)
+
+
+def reason_of(result) -> str | None:
+    """The reason of the size of a step's result (``None`` if no controller chose it)."""
+    return getattr(getattr(result, "choice", None), "reason", None)
 
 
 def solve_to(

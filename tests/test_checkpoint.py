@@ -90,6 +90,23 @@ def test_killed_stretch_demo_restarts_exactly(tmp_path, ranks):
 
 
 @pytest.mark.serial
+def test_killed_stretch_demo_with_chosen_steps_restarts_exactly(tmp_path):
+    # The controller's state is in the checkpoint: the restarted run takes the same steps.
+    common = (*_stretch_args(3), "--step-control", "adaptive", "--checkpoint-every", "2")
+    _, ref = run_demo(STRETCH, tmp_path / "ref", *common)
+    killed = tmp_path / "killed"
+    run_demo_killed(STRETCH, killed, *common, kill_at_step=5)
+    assert read_manifest(killed / "checkpoint_F")["step"] == 4
+    _, s = run_demo(STRETCH, tmp_path / "restarted", *common, "--restart", str(killed))
+    assert s["restarted_from"] == {"F": 4} and s["error"] is None
+    a, b = ref["formulations"]["F"]["steps"], s["formulations"]["F"]["steps"]
+    assert len(a) > 5 and [st["size"] for st in b] == pytest.approx([st["size"] for st in a])
+    for sa, sb in zip(a, b, strict=True):
+        assert sb["tau22_mean"] == pytest.approx(sa["tau22_mean"], rel=1e-12)
+        assert sb["newton_iterations"] == sa["newton_iterations"]
+
+
+@pytest.mark.serial
 @pytest.mark.parametrize("ranks", [1, 2])
 def test_killed_vane_demo_restarts_exactly(tmp_path, ranks):
     mesh = write_tiny_vane_mesh(tmp_path / "tiny.xdmf")

@@ -10,7 +10,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from demo_runs import run_demo
+from demo_runs import error_line, run_demo, run_demo_killed
 
 import dolfinx.mesh
 
@@ -97,3 +97,47 @@ def test_tbar_levels_off_near_the_exact_factor(tmp_path, ranks):
     assert (tmp_path / "tbar_N.png").stat().st_size > 0
     if ranks == 1:
         assert (tmp_path / "mesh.xdmf").exists() and (tmp_path / "particles.xdmf").exists()
+
+
+@pytest.mark.serial
+def test_tbar_with_steps_chosen_by_the_solver(tmp_path):
+    # The same drag with --step-control adaptive: the controller starts from --early-step,
+    # shrinks where Newton needs more than --max-solves, never exceeds --step, lands on the
+    # travel, and N stays in the same band as with the schedule.
+    args = ["--mesh", "small", "--travel", "0.14", "--plateau-from", "0.06", "--no-xdmf"]
+    args += ["--step-control", "adaptive"]
+    s = run_demo("demo_tbar.py", tmp_path / "straight", *args, timeout=400)[1]
+    assert s["failed"] is None and s["step_control"] == "adaptive"
+    sizes = np.array(s["step_size"])
+    assert sizes.sum() == pytest.approx(0.14, rel=1e-12)
+    assert np.diff(s["displacement"]) == pytest.approx(sizes, rel=1e-9)
+    assert sizes.max() <= s["step"] * (1 + 1e-12) and s["step_reason"][0] == "initial"
+    assert s["step_reason"][-1] == "target"
+    assert {"grow", "keep"} & set(s["step_reason"])  # the controller chose sizes
+    assert len(s["newton_solves"]) == len(sizes) == len(s["N"]) - 1
+    lo, hi = SMALL_MESH_BAND
+    late = [n for n, d in zip(s["N"], s["displacement"], strict=True) if d >= 0.06 - 1e-12]
+    assert late and all(lo * s["N_exact"] <= n <= hi * s["N_exact"] for n in late), late
+    assert s["lost_particles"] == 0
+
+    # Killed in step 6 and continued from its checkpoint after step 4: the same steps and
+    # forces as the straight run (the controller's state is in the checkpoint).
+    killed = tmp_path / "killed"
+    run_demo_killed("demo_tbar.py", killed, *args, "--checkpoint-every", "4", kill_at_step=6)
+    s2 = run_demo("demo_tbar.py", tmp_path / "rest", *args, "--restart", str(killed))[1]
+    assert s2["restarted_from"] == {"Fbar": 4}
+    assert s2["step_size"] == pytest.approx(s["step_size"], rel=1e-12)
+    assert s2["step_reason"] == s["step_reason"]
+    assert s2["N"] == pytest.approx(s["N"], rel=1e-9)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--min-step", "0.5"), ("--max-solves", "2"), ("--target-solves", "0")]
+)
+def test_tbar_refuses_bad_step_control(tmp_path, flag, value):
+    args = ["--mesh", "small", "--step-control", "adaptive", flag, value]
+    proc, s = run_demo("demo_tbar.py", tmp_path, *args, status=1)
+    line = error_line(proc, "demo_tbar.py")
+    assert flag in line and value in line, line
+    assert s["N"] == []  # refused before any work

@@ -53,6 +53,33 @@ def test_uniaxial_stretch_child_centroid_is_exact(tmp_path):
 
 
 @pytest.mark.serial
+def test_uniaxial_stretch_with_steps_chosen_by_the_solver_is_exact(tmp_path):
+    # The homogeneous stretch is exact at any step, so the steps the controller chooses
+    # (from 0.1 of --du, growing while Newton needs few solves, never above --du) land on
+    # the exact stress at each stretch they reach; F̄ takes F's steps.
+    args = ("--rule", "child-centroid", "--steps", "4", "--compare", "paper11-split")
+    s = _run("demo_uniaxial_stretch.py", tmp_path, *args, "--step-control", "adaptive")
+    E, tau_y = 1.0e3, np.sqrt(1.5) * 400.0
+    assert s["parameters"]["step_control"] == "adaptive"
+    sizes = {}
+    for form in ("F", "Fbar"):
+        steps = s["formulations"][form]["steps"]
+        sizes[form] = [st["size"] for st in steps]
+        assert sizes[form][0] == pytest.approx(0.1) and max(sizes[form]) <= 1.0 + 1e-12
+        assert sum(sizes[form]) == pytest.approx(4.0, rel=1e-12) and len(steps) > 4
+        lam = 1.0 + 0.4 * np.cumsum(sizes[form]) / 2.0
+        for st, lk in zip(steps, lam, strict=True):
+            exact = min(E * np.log(lk), tau_y)
+            assert st["stretch"] == pytest.approx(lk, rel=1e-13)
+            assert abs(st["tau22_mean"] - exact) <= 1e-8 * exact
+            assert abs(st["tau22_max"] - st["tau22_min"]) <= 1e-8 * exact
+        assert s["rule_comparison"]["paper11-split"][form]["converged_steps"] == len(steps)
+        assert s["rule_comparison"]["paper11-split"][form]["max_rel_error_mean"] < 1e-8
+    assert sizes["F"] == sizes["Fbar"]
+    assert (tmp_path / "tau22.png").stat().st_size > 0
+
+
+@pytest.mark.serial
 def test_uniaxial_stretch_paper11_reports_the_claim(tmp_path):
     s = _run(
         "demo_uniaxial_stretch.py",

@@ -127,3 +127,32 @@ def test_a_schedule_and_a_step_size():
 def test_bad_controller_settings_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         AdaptiveSteps(**kwargs)
+
+
+def test_a_step_trimmed_to_the_target_leaves_the_proposal():
+    """The last step of a run is trimmed to land on the target; the controller keeps what it
+    proposed, so that a run continued to a further target (a restart) goes on with the
+    steps of a run made in one go. Too many solves even in the trimmed step still shrink."""
+    from types import SimpleNamespace
+
+    def trimmed(size, solves):
+        return SimpleNamespace(size=size, cuts=0, iterations=solves, strain_increment=0.0,
+                               choice=StepChoice(size, "target"))  # fmt: skip
+
+    controller = AdaptiveSteps(initial=1.0, target_solves=4, max_solves=8)
+    controller.accept(trimmed(0.1, 3))
+    assert controller.propose() == StepChoice(1.0, "initial")
+    controller.accept(trimmed(0.1, 12))
+    assert controller.propose() == StepChoice(pytest.approx(0.05), "newton")
+    # On the exact stretch: to 1.3 and on to 6, the sizes of one run straight to 6.
+    straight = solve_to(_stretch_problem(), 6.0, AdaptiveSteps(initial=0.25), progress=False)
+    prob, again = _stretch_problem(), AdaptiveSteps(initial=0.25)
+    first = solve_to(prob, 1.3, again, progress=False)
+    assert first[-1].choice.reason == "target"
+    rest = solve_to(prob, 6.0, again, start=1.3, progress=False)
+    sizes = [r.size for r in straight]
+    cut = len(first) - 1  # the straight run's step at 1.3, trimmed in the first run
+    assert [r.size for r in first[:cut]] == pytest.approx(sizes[:cut], rel=1e-12)
+    assert first[-1].size < sizes[cut]
+    # The continued run goes on with the straight run's size there, not the trimmed one.
+    assert (rest[0].size, rest[0].choice.reason) == (pytest.approx(sizes[cut]), "grow")

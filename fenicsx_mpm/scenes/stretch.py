@@ -23,6 +23,7 @@ from fenicsx_mpm.meshes import create_five_tet_cube, cube_boundary_facets
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
+from fenicsx_mpm.step_control import FixedSteps, StepController, solve_to
 from fenicsx_mpm.subdivision import CHILD_NODES
 
 
@@ -68,7 +69,8 @@ class StretchRun:
 
     Attributes:
         prob: The :class:`~fenicsx_mpm.problem.MPMProblem`.
-        steps: One dict per converged step (rank 0; ``[]`` elsewhere): ``step``, ``stretch``,
+        steps: One dict per converged step (rank 0; ``[]`` elsewhere): ``step``, ``load``
+            (nominal load steps applied so far: ``u / du``), ``size``, ``stretch``,
             ``tau22_mean``, ``_min``, ``_max``, ``_q25``, ``_q75``, ``tau22_weighted``
             (Σ V₀ τ₂₂ / Σ V₀), ``tau22_analytical``, ``reaction_top``, ``newton_iterations``,
             ``cuts``, ``residuals``.
@@ -106,6 +108,7 @@ class StretchRun:
         )
         self.snapshots = {"start": self._snapshot(np.zeros(len(particles)))}
         self.steps: list[dict] = []
+        self.load = 0.0  # nominal load steps applied (a step of size s applies s du)
         self.failed_at_step: int | None = None
         self.failure: str | None = None
 
@@ -117,22 +120,30 @@ class StretchRun:
         children = _gather(self.comm, prob.grid_nodes[nodes].reshape(-1, 12))
         return children, _gather(self.comm, prob.particles.x), _gather(self.comm, tau22)
 
-    def restore(self, folder: Path) -> None:
-        """Continue from a checkpoint whose ``user_data`` holds ``{"steps": ...}``."""
+    def restore(self, folder: Path) -> dict:
+        """Continue from a checkpoint; returns its ``user_data`` (``{"steps", "load"}``).
+
+        A checkpoint without ``load`` was written with steps of ``du``.
+        """
         history = self.prob.restore(folder)
         self.steps = history["steps"] if self.comm.rank == 0 else []
+        self.load = float(history.get("load", self.prob.step_index))  # older: unit steps
+        return history
 
     def record(self, result) -> None:
         """Append the statistics of τ₂₂ after a converged step (collective)."""
+        self.load += result.size
         p = self.prob.particles
         tau22, v0 = _gather(self.comm, p.tau[:, 1, 1]), _gather(self.comm, p.volume0)
         if self.comm.rank != 0:
             return
-        stretch = 1.0 + result.step * self.du / self.edge
+        stretch = 1.0 + self.load * self.du / self.edge
         q25, q75 = np.percentile(tau22, [25, 75])
         self.steps.append(
             {
                 "step": result.step,
+                "load": self.load,
+                "size": result.size,
                 "stretch": stretch,
                 "tau22_mean": float(tau22.mean()),
                 "tau22_min": float(tau22.min()),
@@ -149,21 +160,37 @@ class StretchRun:
         )
 
     def solve(
-        self, steps: int, *, callback: Callable | None = None, progress: bool = False
+        self,
+        steps: float,
+        *,
+        callback: Callable | None = None,
+        progress: bool = False,
+        controller: StepController | None = None,
     ) -> None:
-        """Take load steps up to ``steps`` in all, then ``callback(result)`` after each.
+        """Load up to ``steps`` nominal load steps in all, then ``callback(result)`` after each.
+
+        Args:
+            steps: The total load, in nominal steps (the top moved by ``steps du``).
+            callback: Called with each converged step's result.
+            progress: Show a progress bar.
+            controller: Chooses the steps' sizes (default: steps of ``du``).
 
         A step that does not converge (or loses particles) ends the run: it is recorded in
         ``failed_at_step`` and ``failure``, not raised.
         """
 
-        def after(result) -> None:
+        def after(result, choice) -> None:
             self.record(result)
             if callback is not None:
                 callback(result)
 
+        controller = controller or FixedSteps([1.0])
         try:
-            self.prob.solve(steps - self.prob.step_index, callback=after, progress=progress)
+            if steps - self.load > 1e-9 * steps:
+                solve_to(
+                    self.prob, steps, controller, start=self.load, callback=after,
+                    progress=progress,
+                )  # fmt: skip
         except (ConvergenceError, LostParticlesError) as err:
             self.failed_at_step = getattr(err, "step", self.prob.step_index + 1)
             self.failure = f"{self.label}: {err}"
@@ -203,12 +230,14 @@ def rule_comparison(
     rules: list[str],
     formulations: list[str],
     *,
-    steps: int,
+    steps: int | list[float],
     edge: float,
     du: float,
     rtol: float,
 ) -> dict:
     """The stretch with other particle rules, on rank 0 alone (``{}`` elsewhere).
+
+    The runs take ``steps`` steps of ``du``, or steps of the sizes listed (nominal steps).
 
     Five cells need no parallelism, and some rules invert children during Newton, a failure
     the solver does not yet agree on across ranks, so the runs use ``MPI.COMM_SELF``.
@@ -224,7 +253,10 @@ def rule_comparison(
         comparison[rule] = {}
         for form in formulations:
             run = StretchRun(MPI.COMM_SELF, material, form, rule, edge=edge, du=du, rtol=rtol)
-            run.solve(steps)
+            if isinstance(steps, int):
+                run.solve(steps)
+            else:
+                run.solve(float(np.sum(steps)), controller=FixedSteps(steps))
             stats = run.statistics()
             comparison[rule][form] = {
                 "max_rel_error_mean": stats["max_rel_error_mean"],
