@@ -3,7 +3,8 @@
 #
 # A column of height l₀ and square cross-section w × w, Hencky elasticity with ν = 0,
 # rollers on its four sides (u_x = 0 on the x faces, u_z = 0 on the z faces), the base
-# y = 0 held and gravity −g along y, applied in ``--steps`` equal increments. The grid is
+# y = 0 held and gravity −g along y, applied in ``--steps`` equal increments (or, with
+# ``--step-control adaptive``, in steps the solver chooses, none larger). The grid is
 # reset after every load step (standard MPM, ``mesh_motion="reset"``), so the particles
 # move through a fixed mesh and cross cells as the column shortens. The mesh reaches above
 # the column's top: only the cells holding particles take part.
@@ -44,7 +45,8 @@
 #   ``crossed`` (fraction of particles not in their initial cell at the end),
 #   ``top_displacement`` (mean final u_y of the top layer of
 #   children; exact: ``top_displacement_exact``), ``newton_iterations`` (per mesh, per
-#   step), ``failed_at_step`` (per mesh, ``null`` if every step converged); ``g``;
+#   step), ``step_sizes`` (per mesh, per step, in steps of g / ``--steps``),
+#   ``failed_at_step`` (per mesh, ``null`` if every step converged); ``g``;
 #   ``small_load_study`` (the same keys at ``--small-load``, ``null`` if 0); ``run_time_s``;
 #   ``error``: why the demo failed (a refused argument or the first run that stopped),
 #   ``null`` if it did not; a failed demo exits with status 1 and that reason on stderr.
@@ -61,7 +63,13 @@ from mpi4py import MPI
 
 import numpy as np
 
-from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun
+from fenicsx_mpm.demo_cli import (
+    ArgumentErrors,
+    DemoRun,
+    adaptive_steps,
+    add_step_control_arguments,
+    check_step_control,
+)
 from fenicsx_mpm.io import write_json
 from fenicsx_mpm.problem import INTEGRATIONS
 from fenicsx_mpm.scenes.column import Column, refinement_study
@@ -83,7 +91,10 @@ add(
     default=0.01,
     help="ρ₀ g l₀ / E of the second study, small enough that no particle crosses (0: skip)",
 )
-add("--steps", type=int, default=4, help="load steps (gravity ramped)")
+add("--steps", type=int, default=4, help="load steps (gravity ramped by g / steps in each)")
+add_step_control_arguments(
+    parser, schedule="--steps steps (the largest step with adaptive)", target_solves=4
+)
 add("--refinements", type=int, nargs="+", default=[2, 4, 8], help="N = l₀ / h")
 add("--rule", default="child-centroid", help="particle rule")
 add("--formulation", choices=["F", "Fbar", "both"], default="both")
@@ -109,7 +120,7 @@ run = DemoRun(comm, args.out, indent=2)
 
 # %%
 keys = ("height", "width", "E", "rho", "load", "small_load", "steps", "refinements", "rule")
-keys += ("integration",)
+keys += ("integration", "step_control", "target_solves", "max_solves", "max_strain")
 parameters = {**{k: getattr(args, k) for k in keys}, "ranks": comm.size}
 errors = ArgumentErrors()
 for flag in ("--height", "--width", "--E", "--rho"):
@@ -119,6 +130,7 @@ errors.need(
 )
 errors.need(0.0 <= args.small_load < 1.0 / np.e, "--small-load", "in [0, 1/e)", args.small_load)
 errors.at_least("--steps", args.steps, 1)
+check_step_control(errors, args)
 errors.need(
     min(args.refinements) >= 1 and len(set(args.refinements)) >= 2,
     "--refinements",
@@ -129,6 +141,15 @@ errors.rule("--rule", args.rule)
 run.check_input(errors, lambda reason: {"parameters": parameters})
 column = Column(args.height, args.width, args.E, args.rho, args.rule, args.steps)
 formulations = ["F", "Fbar"] if args.formulation == "both" else [args.formulation]
+
+
+def step_control():
+    """Each run's controller with ``--step-control adaptive``: from a whole step, shrunk
+    where Newton needs more than ``--max-solves`` solves."""
+    return adaptive_steps(args, initial=1.0, min_size=1e-3, max_size=1.0)
+
+
+chosen = step_control if args.step_control == "adaptive" else None
 
 # %% [markdown]
 # ## The two refinement studies
@@ -147,6 +168,7 @@ results, finest, failures = refinement_study(
     args.refinements,
     particle_file=lambda form: args.out / f"column_{form}_particles.xdmf",
     integration=args.integration,
+    step_control=chosen,
 )
 small = None
 if args.small_load > 0:
@@ -157,6 +179,7 @@ if args.small_load > 0:
         formulations,
         args.refinements,
         integration=args.integration,
+        step_control=chosen,
     )
     failures += more
 elapsed = time.perf_counter() - t0

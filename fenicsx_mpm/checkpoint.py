@@ -199,16 +199,36 @@ def _motion(prob) -> dict[str, Any]:
     return prob.motion.settings()
 
 
+def _vector(v) -> list[float] | None:
+    return None if v is None else [float(x) for x in v]
+
+
+def _gravity_settings(prob) -> dict[str, Any]:
+    """Gravity as set; or, ramped by the steps, its increment (its value is state)."""
+    if prob.gravity_per_step is None:
+        return {"gravity": _vector(prob.gravity)}
+    return {"gravity_per_step": _vector(prob.gravity_per_step)}
+
+
 def _motion_state(prob) -> dict[str, Any]:
-    """The grid motion's state and every moving structure's (in the order of ``bodies()``)."""
-    return {
+    """The state of what moves with the steps.
+
+    The grid motion's, every moving structure's (in the order of ``bodies()``), every
+    load's, and gravity where the steps ramp it.
+    """
+    out = {
         "grid": prob.motion.state(),
         "bodies": [b.state() for b in prob.bodies()],
         "loads": [load.state() for load in prob.loads],
     }
+    if prob.gravity_per_step is not None:
+        out["gravity"] = _vector(prob.gravity)
+    return out
 
 
 def _set_motion_state(prob, state: dict[str, Any]) -> None:
+    if state.get("gravity") is not None:
+        prob.gravity = np.array(state["gravity"], dtype=float)
     prob.motion.set_state(state["grid"])
     for body, s in zip(prob.bodies(), state["bodies"], strict=True):
         body.set_state(s)
@@ -236,7 +256,7 @@ def _settings(prob) -> dict[str, Any]:
         "on_lost": prob.on_lost,
         "max_cuts": int(prob.max_cuts),
         **newton,  # rtol, atol, max_iterations, max_backtracks, ...
-        "gravity": None if prob.gravity is None else [float(g) for g in prob.gravity],
+        **_gravity_settings(prob),
         "materials": {str(k): _material(m) for k, m in sorted(prob.materials.items())},
         "motion": _motion(prob),
         "structures": [b.settings() for b in prob.bodies()],

@@ -178,6 +178,9 @@ class MPMProblem:
             (:class:`~fenicsx_mpm.motion.RigidRotation`, :class:`~fenicsx_mpm.motion.RigidGrid`,
             :class:`~fenicsx_mpm.motion.ZonedGrid`).
         gravity: Body force per unit mass, ``shape=(3,)``, or ``None``.
+        gravity_per_step: Added to ``gravity`` by each load step (a step of size ``s``
+            adds ``s`` times it, a cut step its part), so that gravity is ramped on with
+            the steps a controller chooses; ``None``: ``gravity`` stays as set.
         petsc_options: PETSc options of the linear solver (default: MUMPS LU inside GMRES,
             a step's factors kept for its later Newton solves, up to
             :data:`~fenicsx_mpm.linear_solver.DIRECT_MAX_DOFS` DOFs, GMRES + GAMG above;
@@ -214,8 +217,9 @@ class MPMProblem:
             degenerate or inverted cells (:func:`~fenicsx_mpm.meshes.check_cells`); an
             unknown formulation, motion, predictor or ``on_lost``; a material that is not
             a :class:`~fenicsx_mpm.materials.Material`; NaN or inf in ``gravity``,
-            ``rtol`` or ``atol``, ``rtol ≤ 0``; negative or non-integer counts; PETSc
-            options that name no available solver or preconditioner; particles
+            ``gravity_per_step``, ``rtol`` or ``atol``, ``rtol ≤ 0``; negative or
+            non-integer counts; PETSc options that name no available solver or
+            preconditioner; particles
             outside the owned cells, of unknown material, with NaN/inf, non-positive
             volumes, ``det F ≤ 0`` or repeated gids; bad boundary conditions (see
             :meth:`set_bcs`).
@@ -232,6 +236,7 @@ class MPMProblem:
         formulation: str = "Fbar",
         mesh_motion: MeshMotion = "reset",
         gravity: Sequence[float] | None = None,
+        gravity_per_step: Sequence[float] | None = None,
         petsc_options: dict | None = None,
         petsc_options_prefix: str = "mpm_",
         rtol: float = 1e-9,
@@ -264,6 +269,11 @@ class MPMProblem:
         self.formulation = formulation
         self.motion = as_mesh_motion(mesh_motion)
         self.gravity = None if gravity is None else check_vector(gravity, "MPMProblem: gravity")
+        self.gravity_per_step = (
+            None
+            if gravity_per_step is None
+            else check_vector(gravity_per_step, "MPMProblem: gravity_per_step")
+        )
         for name, value, lowest in (
             ("max_iterations", max_iterations, 0),
             ("max_cuts", max_cuts, 0),
@@ -602,6 +612,7 @@ class MPMProblem:
     # ------------------------------------------------------------------ the load step
     def _save(self):
         return (
+            None if self.gravity is None else self.gravity.copy(),
             self.particles.copy(),
             self.forms.Ug.x.array.copy(),
             self.motion.state(),
@@ -611,7 +622,8 @@ class MPMProblem:
         )
 
     def _restore(self, saved) -> None:
-        self.particles, ug, motion, bodies, self.last_increment, self._last_grid_rotation = saved
+        self.gravity, self.particles, ug, motion, bodies, *rest = saved
+        self.last_increment, self._last_grid_rotation = rest
         self.forms.Ug.x.array[:] = ug
         self.motion.set_state(motion)
         for body, state in bodies:
@@ -650,7 +662,7 @@ class MPMProblem:
                 bc_dofs=self._bc_dofs,
                 child_volume0=self._child_volume0,
                 grid_nodes=x_nodes,
-                gravity=self.gravity,
+                gravity=self._gravity_at(fraction),
                 timings=self.timings,
                 integration=self.integration,
                 surface_force=assemble_loads(self.loads, self.V, self._X_nodes, x_nodes, fraction),
@@ -658,6 +670,13 @@ class MPMProblem:
                 if self._faces is None
                 else (self._faces[0], self._walls, self._material_parents),
             )
+
+    def _gravity_at(self, fraction: float) -> np.ndarray | None:
+        """Gravity at the end of a (sub)step covering ``fraction`` of the load step."""
+        if self.gravity_per_step is None:
+            return self.gravity
+        start = np.zeros(3) if self.gravity is None else self.gravity
+        return start + fraction * self.gravity_per_step
 
     def _attempt(self, fraction: float, attempts: list, out: dict, *, extrapolate: bool):
         history = NewtonHistory(fraction)
@@ -750,6 +769,7 @@ class MPMProblem:
         # structures' positions at the end of it.
         for body in [*self.bodies(), *self.loads]:
             body.commit(fraction)
+        self.gravity = self._gravity_at(fraction)
         self.motion.commit(grid)
         out["resultants"] = boundary_reactions(
             self.bcs, system.r, x_end_nodes, self._num_owned_nodes, self.comm

@@ -23,6 +23,7 @@ from fenicsx_mpm.generation import create_particles
 from fenicsx_mpm.io import ParticleWriter
 from fenicsx_mpm.materials import HenckyElastic
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
+from fenicsx_mpm.step_control import FixedSteps, StepController, solve_to
 
 
 @dataclass(frozen=True)
@@ -87,11 +88,13 @@ def run_column(
     *,
     particle_file: Path | None = None,
     integration: str = "particles",
+    step_control: Callable[[], StepController] | None = None,
 ) -> tuple[dict, str | None]:
     """One analysis on a mesh of parents of edge h = l₀ / N along y.
 
     A box [0, w] × [0, l₀ + 2h] × [0, w] with max(1, round(w/h)) parents across, particles
-    in the cells below l₀ only; gravity (k/n) g at step k.
+    in the cells below l₀ only; gravity ramped on by g/n per nominal load step (n =
+    ``column.steps``): (k/n) g after step k, or in the steps a controller chooses.
 
     Args:
         comm: The communicator of the mesh.
@@ -101,12 +104,14 @@ def run_column(
         g: The final gravity.
         particle_file: XDMF series of the particles per load step (``None``: none).
         integration: How the children are integrated (``MPMProblem(integration=...)``).
+        step_control: Makes the step controller of the run (default: n steps of g/n).
 
     Returns:
         On rank 0 the record (``h``, ``error`` (relative particle L² norm of σ_yy against
         exact), ``max_abs_error`` (/ ρ₀ g l₀), ``crossed`` (fraction of particles not in
         their initial cell), ``top_displacement`` (mean u_y of the top layer of children),
-        ``newton_iterations``, ``failed_at_step``, and the particles' ``Y`` and ``sigma``),
+        ``newton_iterations``, ``step_sizes`` (in nominal steps), ``failed_at_step``, and
+        the particles' ``Y`` and ``sigma``),
         ``{}`` elsewhere; and why a step failed, or ``None``.
     """
     l0, w = column.height, column.width
@@ -123,7 +128,13 @@ def run_column(
     cell0 = msh.topology.original_cell_index[p.cell]  # a rank-independent cell id
     material = HenckyElastic(E=column.E, nu=0.0)
     prob = MPMProblem(
-        msh, p, material, formulation=formulation, mesh_motion="reset", integration=integration
+        msh,
+        p,
+        material,
+        formulation=formulation,
+        mesh_motion="reset",
+        integration=integration,
+        gravity_per_step=[0.0, -g / column.steps, 0.0],
     )
 
     def facets(where):
@@ -149,19 +160,21 @@ def run_column(
     writer = ParticleWriter(comm, particle_file) if particle_file is not None else None
     if writer is not None:
         writer.write(0.0, prob.particles)
-    iterations, failed, failure = [], None, None
-    for k in range(1, column.steps + 1):
-        prob.gravity = np.array([0.0, -g * k / column.steps, 0.0])
-        try:
-            r = prob.solve_step()
-        except ConvergenceError as err:
-            failed, failure = k, f"{formulation}, N = {N}: {err}"
-            if comm.rank == 0:
-                print(failure)
-            break
-        iterations.append(r.iterations)
+    iterations, sizes, failed, failure = [], [], None, None
+
+    def step_done(result, choice) -> None:
+        iterations.append(result.iterations)
+        sizes.append(result.size)
         if writer is not None:
-            writer.write(float(k) / column.steps, prob.particles)
+            writer.write(float(np.sum(sizes)) / column.steps, prob.particles)
+
+    controller = step_control() if step_control is not None else FixedSteps([1.0])
+    try:
+        solve_to(prob, column.steps, controller, callback=step_done, progress=False)
+    except ConvergenceError as err:
+        failed, failure = len(iterations) + 1, f"{formulation}, N = {N}: {err}"
+        if comm.rank == 0:
+            print(failure)
     if writer is not None:
         writer.close()
 
@@ -189,10 +202,14 @@ def run_column(
         "crossed": float(np.mean(c1 != c0)),
         "top_displacement": float(np.mean(x[top, 1] - Y[top])),
         "newton_iterations": iterations,
+        "step_sizes": sizes,
         "failed_at_step": failed,
         "Y": Y,
         "sigma": sig,
     }, failure
+
+
+RUN_LISTS = ("newton_iterations", "step_sizes")
 
 
 def refinement_study(
@@ -205,6 +222,7 @@ def refinement_study(
     particle_file: Callable[[str], Path] | None = None,
     log: Callable[[str], None] = print,
     integration: str = "particles",
+    step_control: Callable[[], StepController] | None = None,
 ) -> tuple[dict, dict, list[str]]:
     """The column at one load on every mesh of ``refinements``, for each formulation.
 
@@ -218,11 +236,13 @@ def refinement_study(
             (``None``: none).
         log: Prints a line per run (on rank 0).
         integration: How the children are integrated (``MPMProblem(integration=...)``).
+        step_control: Makes each run's step controller (default: ``column.steps`` steps).
 
     Returns:
         On rank 0 ``{formulation: {h, error, rate (least-squares slope of log e against
         log h), rates (between successive meshes), max_abs_error, crossed,
-        top_displacement, newton_iterations, failed_at_step}, "g", "top_displacement_exact"}``
+        top_displacement, newton_iterations, step_sizes, failed_at_step}, "g",
+        "top_displacement_exact"}``
         (``{}`` elsewhere); the finest run per formulation; the failures, in order.
     """
     g = column.gravity(load)
@@ -232,8 +252,9 @@ def refinement_study(
         for N in refinements:
             file = particle_file(form) if particle_file and N == max(refinements) else None
             rec, failure = run_column(
-                comm, column, form, N, g, particle_file=file, integration=integration
-            )
+                comm, column, form, N, g, particle_file=file, integration=integration,
+                step_control=step_control,
+            )  # fmt: skip
             runs.append(rec)
             failures += [failure] if failure else []
             if comm.rank == 0:
@@ -252,7 +273,7 @@ def refinement_study(
             "rates": (np.log(e[:-1] / e[1:]) / np.log(h[:-1] / h[1:])).tolist(),
             **{
                 k: [r[k] for r in runs]
-                for k in ("max_abs_error", "crossed", "top_displacement", "newton_iterations")
+                for k in (*("max_abs_error", "crossed", "top_displacement"), *RUN_LISTS)
             },
             "failed_at_step": [r["failed_at_step"] for r in runs],
         }
