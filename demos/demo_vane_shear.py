@@ -23,6 +23,7 @@
 # python demos/demo_vane_shear.py                 # small layered mesh to the plateau, F and F̄
 # mpiexec -n 2 python demos/demo_vane_shear.py    # the same on two ranks
 # python demos/demo_vane_shear.py --paper         # paper-scale mesh, to the plateau
+# python demos/demo_vane_shear.py --step-control adaptive   # steps chosen by the solver
 # ```
 #
 # Outputs in `--out`: `summary.json`, `torque.png` (torque against rotation; plastic
@@ -34,10 +35,12 @@
 # `torque_ratio_final`† (T_final / T_lim), `initial_stiffness`† (T_1 / Δθ),
 # `stiffness_rigid_cylinder`, `torque_check`† (`result`, `hand`, `rel_diff`: step 1's torque
 # against Σ (x × f)·e_z over the blade nodes), `newton_iterations`†, `residuals`†, `cuts`†,
-# `backtracks`† (per step), `plastic_profile` (`r_over_rv` bin centres, † mean eps_p per bin
-# at the end), `failure_radius_over_rv`† (r/r_v of its peak), `pictures`†, `run_time`†,
+# `backtracks`†, `step_size`† (rad), `step_reason`† (per step), `plastic_profile`
+# (`r_over_rv` bin centres, † mean eps_p per bin at the end), `failure_radius_over_rv`†
+# (r/r_v of its peak), `pictures`†, `run_time`†,
 # `total_time`, `mesh`, `rule`, `integration`, `solver`, `ranks`, `steps`, `dtheta`,
-# `dtheta_late`, `late_after`, `E`, `nu`, `rho_y`, `parents`, `particles`†, `failed`†
+# `dtheta_late`, `late_after`, `step_control`, `target_solves`, `max_solves`, `max_strain`,
+# `E`, `nu`, `rho_y`, `parents`, `particles`†, `failed`†
 # (message or null), `error` (a refused input or the first failure, else null: the demo
 # then exits with status 1 and that line on stderr; a refusal before any work writes the
 # parameters, `torque: {}`, `failed` and `error` only), `restarted_from`† and
@@ -53,7 +56,14 @@ from mpi4py import MPI
 import numpy as np
 
 from fenicsx_mpm.checkpoint import CheckpointError
-from fenicsx_mpm.demo_cli import ArgumentErrors, DemoRun, add_checkpoint_arguments
+from fenicsx_mpm.demo_cli import (
+    ArgumentErrors,
+    DemoRun,
+    adaptive_steps,
+    add_checkpoint_arguments,
+    add_step_control_arguments,
+    check_step_control,
+)
 from fenicsx_mpm.io import write_json
 from fenicsx_mpm.materials import HenckyVonMises
 from fenicsx_mpm.meshes import load_vane_mesh
@@ -61,6 +71,7 @@ from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.motion import RigidRotation
 from fenicsx_mpm.problem import INTEGRATIONS, ConvergenceError, MPMProblem
 from fenicsx_mpm.scenes import vane
+from fenicsx_mpm.step_control import FixedSteps, solve_to
 
 # %%
 parser = argparse.ArgumentParser(description="Vane shear test (paper Fig. 5), F and F-bar.")
@@ -70,6 +81,13 @@ add("--dtheta", type=float, default=5e-5, help="rotation per step (rad)")
 add("--steps", type=int, default=8, help="load steps")
 add("--dtheta-late", type=float, default=1e-4, help="rotation per step after --late-after")
 add("--late-after", type=int, default=4, help="steps taken with --dtheta")
+add_step_control_arguments(
+    parser,
+    target_solves=6,
+    max_solves=10,
+    schedule="--late-after steps of --dtheta, then --dtheta-late up to --steps steps "
+    "(adaptive: to the same rotation, from --dtheta, never above --dtheta-late)",
+)
 add("--E", type=float, default=vane.E, help="Young's modulus (Pa)")
 add("--nu", type=float, default=vane.NU, help="Poisson's ratio")
 add("--rho-y", type=float, default=vane.RHO_Y, help="ρ_y (Pa)")
@@ -100,7 +118,7 @@ formulations = ["Fbar", "F"] if args.formulation == "both" else [args.formulatio
 
 # %%
 keys = ("rule", "integration", "solver", "steps", "dtheta", "dtheta_late", "late_after")
-keys += ("E", "nu", "rho_y")
+keys += ("E", "nu", "rho_y", "step_control", "target_solves", "max_solves", "max_strain")
 parameters = {"mesh": str(args.mesh), "ranks": comm.size, **{k: getattr(args, k) for k in keys}}
 
 
@@ -113,6 +131,7 @@ for flag in ("--dtheta", "--dtheta-late", "--E"):
     errors.positive(flag, getattr(args, flag[2:].replace("-", "_")))
 errors.at_least("--steps", args.steps, 1)
 errors.at_least("--late-after", args.late_after, 0)
+check_step_control(errors, args)
 errors.need(-1.0 < args.nu < 0.5, "--nu", "in (-1, 0.5)", args.nu)
 errors.need(args.rho_y > 0.0, "--rho-y", "> 0", args.rho_y)
 errors.at_least("--max-iterations", args.max_iterations, 1)
@@ -121,10 +140,16 @@ errors.at_least("--checkpoint-every", args.checkpoint_every, 0)
 errors.restart_folder(args.restart)
 errors.rule("--rule", args.rule)
 run.check_input(errors, refused)
+adaptive = args.step_control == "adaptive"
 restarts = run.find_restarts(
-    args.restart, formulations, args.steps, refused, checkpoint_every=args.checkpoint_every
+    args.restart,
+    formulations,
+    10**9 if adaptive else args.steps,  # adaptive: as many as the solver takes
+    refused,
+    checkpoint_every=args.checkpoint_every,
 )
 increments = vane.increments(args.steps, args.dtheta, args.dtheta_late, args.late_after)
+total = float(np.sum(increments))  # the rotation reached, whatever the steps
 try:
     msh, cell_tags, facet_tags = load_vane_mesh(comm, args.mesh)
 except ValueError as err:
@@ -146,8 +171,23 @@ run.log(
 
 
 # %%
-def analysis(formulation: str) -> dict:
-    """Turn the vane ``args.steps`` times with one formulation; return its records."""
+def step_controller(steps_of_first: list[float] | None):
+    """The steps of a run, in units of ``--dtheta``.
+
+    The schedule; chosen by the solver; or the first formulation's steps again, so that F
+    and F̄ are compared at the same rotations.
+    """
+    if not adaptive:
+        return FixedSteps(increments / args.dtheta)
+    if steps_of_first:
+        return FixedSteps([d / args.dtheta for d in steps_of_first])
+    return adaptive_steps(
+        args, initial=1.0, min_size=1e-2, max_size=max(1.0, args.dtheta_late / args.dtheta)
+    )
+
+
+def analysis(formulation: str, steps_of_first: list[float] | None) -> dict:
+    """Turn the vane to the rotation of the steps with one formulation; return its records."""
     t0 = time.perf_counter()
     particles = vane.soil_particles(msh, cell_tags, args.rule)
     prob = MPMProblem(
@@ -155,33 +195,37 @@ def analysis(formulation: str) -> dict:
         particles,
         material,
         formulation=formulation,
-        mesh_motion=RigidRotation(axis=vane.AXIS, centre=vane.CENTRE, angle_per_step=args.dtheta),
+        mesh_motion=RigidRotation(axis=vane.AXIS, centre=vane.CENTRE, angle_per_step=0.0),
         petsc_options=vane.SOLVERS[args.solver],
         petsc_options_prefix=f"vane_{formulation}_",
         max_iterations=args.max_iterations,
         integration=args.integration,
     )
-    vane.set_rotation(prob, facet_tags, increments[0])
-    rec, first = vane.empty_record(), restarts.get(formulation, 0) + 1
-    if formulation in restarts:  # the conditions of the checkpoint's step, then its state
-        vane.set_rotation(prob, facet_tags, increments[max(first - 2, 0)])
-        rec = prob.restore(run.restart_folder(formulation))["record"]
-        run.log(f"{formulation}: restarted after step {first - 1}")
+    vane.set_rotation(prob, facet_tags, args.dtheta)  # the nominal step; sizes scale it
+    rec = vane.empty_record() | {"rotation": [0.0], "step_size": [], "step_reason": []}
+    controller = step_controller(steps_of_first)
+    if formulation in restarts:  # the checkpoint's state, its record and its controller
+        data = prob.restore(run.restart_folder(formulation))
+        rec = data["record"]
+        done = increments[: len(rec["newton_iterations"])]  # a checkpoint without them
+        rec.setdefault("rotation", [0.0, *np.cumsum(done).tolist()])
+        rec.setdefault("step_size", done.tolist())
+        rec.setdefault("step_reason", ["schedule"] * len(done))
+        controller.set_state(data.get("controller", {"taken": len(done)}))
+        run.log(f"{formulation}: restarted after step {len(done)}")
     writer = None
     if not args.no_xdmf:
         files = (args.out / f"{kind}_{formulation}.xdmf" for kind in ("mesh", "particles"))
         writer = vane.VaneWriter(*files, msh, particles)
         writer.write(prob)
-    for step in range(first, args.steps + 1):
-        if step > 1 and increments[step - 1] != increments[step - 2]:
-            vane.set_rotation(prob, facet_tags, increments[step - 1])
-        try:
-            result = prob.solve_step()
-        except (ConvergenceError, LostParticlesError) as err:
-            rec["failed"] = str(err)
-            run.log(f"{formulation}: step {step} failed: {err}")
-            break
+
+    def step_done(result, choice) -> None:
+        """Record a converged step; check, write and checkpoint as due."""
+        step = len(rec["newton_iterations"]) + 1
         torque = vane.append_step(rec, result)
+        rec["rotation"].append(rec["rotation"][-1] + result.size * args.dtheta)
+        rec["step_size"].append(result.size * args.dtheta)
+        rec["step_reason"].append(choice.reason)
         if step == 1:
             hand = vane.hand_torque(prob)
             rel = abs(torque - hand) / max(abs(hand), 1e-300)
@@ -191,11 +235,28 @@ def analysis(formulation: str) -> dict:
             f"N m ({torque / T_lim:6.4f} T_lim), Newton {result.iterations}, cuts "
             f"{result.cuts}, residuals {' '.join(f'{r:.1e}' for r in result.residuals)}"
         )
+        last = rec["rotation"][-1] >= total * (1 - 1e-9)
         k = args.write_every
-        if writer and ((k > 0 and step % k == 0) or step == args.steps):
+        if writer and ((k > 0 and step % k == 0) or last):
             writer.write(prob)
-        if run.checkpoint_due(step, args.steps):
-            prob.checkpoint(run.checkpoint_folder(formulation), user_data={"record": rec})
+        if run.checkpoint_due(step, step if last else -1):
+            prob.checkpoint(
+                run.checkpoint_folder(formulation),
+                user_data={"record": rec, "controller": controller.state()},
+            )
+
+    try:
+        solve_to(
+            prob,
+            total / args.dtheta,
+            controller,
+            start=rec["rotation"][-1] / args.dtheta,
+            callback=step_done,
+            progress=False,  # each step is logged
+        )
+    except (ConvergenceError, LostParticlesError) as err:
+        rec["failed"] = str(err)
+        run.log(f"{formulation}: step {len(rec['newton_iterations']) + 1} failed: {err}")
     rec["run_time"] = time.perf_counter() - t0
     rec["profile"] = vane.plastic_profile(prob.particles, comm)
     rec["particles"] = comm.allreduce(len(prob.particles), op=MPI.SUM)
@@ -216,10 +277,9 @@ def report(records: dict, total_time: float) -> None:
     """Write summary.json and torque.png on rank 0 (after each formulation)."""
     if not run.rank0:
         return
-    nsteps = max(len(r["torque"]) for r in records.values())
-    rotation = [0.0, *np.cumsum(increments)[: nsteps - 1].tolist()]
+    rotation = max((r["rotation"] for r in records.values()), key=len)
     each = ("particles", "torque", "torque_check", "newton_iterations", "residuals", "cuts")
-    each += ("backtracks", "pictures", "run_time", "failed")
+    each += ("backtracks", "pictures", "run_time", "failed", "step_size", "step_reason")
     profiles = {f: r["profile"] for f, r in records.items()}
     summary = {
         **parameters,
@@ -229,7 +289,9 @@ def report(records: dict, total_time: float) -> None:
         "torque_limit_analytical": T_lim,
         "torque_ratio_final": {f: r["torque"][-1] / T_lim for f, r in records.items()},
         "initial_stiffness": {
-            f: r["torque"][1] / increments[0] for f, r in records.items() if len(r["torque"]) > 1
+            f: r["torque"][1] / r["step_size"][0]
+            for f, r in records.items()
+            if len(r["torque"]) > 1
         },
         "stiffness_rigid_cylinder": k_cyl,
         "plastic_profile": {
@@ -253,7 +315,8 @@ t_start = time.perf_counter()
 records = {}
 for formulation in formulations:
     try:
-        records[formulation] = analysis(formulation)
+        first = records.get(formulations[0])
+        records[formulation] = analysis(formulation, first["step_size"] if first else None)
     except CheckpointError as err:  # a refused restart: nothing of the checkpoint is changed
         run.refuse(f"--restart: {err}", refused)
     report(records, time.perf_counter() - t_start)

@@ -248,3 +248,26 @@ def test_vane_failure_keeps_the_converged_steps(tmp_path):
     _, ref = run_demo(VANE, tmp_path / "ref", *common, "--steps", "1")
     assert ref["error"] is None and ref["failed"]["Fbar"] is None
     assert s["torque"]["Fbar"][1] == pytest.approx(ref["torque"]["Fbar"][1], rel=1e-12)
+
+
+@pytest.mark.serial
+def test_vane_with_steps_chosen_by_the_solver(tmp_path):
+    # The small-rotation vane to the rotation of its schedule, in steps chosen by the
+    # solver; F takes F̄'s steps, so the two are compared at the same rotations, and the
+    # initial stiffness is the first step's torque over its own rotation.
+    mesh = write_tiny_vane_mesh(tmp_path / "tiny.xdmf")
+    args = ("--mesh", str(mesh), "--no-xdmf", "--steps", "4", "--late-after", "2")
+    _, s = run_demo(VANE, tmp_path / "ad", *args, "--step-control", "adaptive")
+    _, ref = run_demo(VANE, tmp_path / "ref", *args, "--formulation", "Fbar")
+    assert s["error"] is None and s["step_control"] == "adaptive"
+    sizes = s["step_size"]["Fbar"]
+    assert s["step_size"]["F"] == pytest.approx(sizes, rel=1e-12)
+    assert set(s["step_reason"]["F"]) <= {"schedule", "target"}
+    assert sum(sizes) == pytest.approx(3e-4, rel=1e-12) and max(sizes) <= 1e-4 * (1 + 1e-12)
+    assert s["rotation"] == pytest.approx(np.r_[0.0, np.cumsum(sizes)].tolist(), rel=1e-12)
+    assert s["step_reason"]["Fbar"][0] == "initial" and s["step_reason"]["Fbar"][-1] == "target"
+    for f in ("F", "Fbar"):
+        assert s["initial_stiffness"][f] == pytest.approx(s["torque"][f][1] / sizes[0])
+    # The same elastic first step as the schedule's; the end within the step error.
+    assert s["torque"]["Fbar"][1] == pytest.approx(ref["torque"]["Fbar"][1], rel=1e-12)
+    assert s["torque"]["Fbar"][-1] == pytest.approx(ref["torque"]["Fbar"][-1], rel=0.02)
