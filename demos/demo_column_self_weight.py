@@ -45,7 +45,7 @@
 #   ``crossed`` (fraction of particles not in their initial cell at the end),
 #   ``top_displacement`` (mean final u_y of the top layer of
 #   children; exact: ``top_displacement_exact``), ``newton_iterations`` (per mesh, per
-#   step), ``step_sizes`` (per mesh, per step, in steps of g / ``--steps``),
+#   step), ``step_sizes`` (per mesh, per step, in steps of g / ``--steps``), ``step_reasons``,
 #   ``failed_at_step`` (per mesh, ``null`` if every step converged); ``g``;
 #   ``small_load_study`` (the same keys at ``--small-load``, ``null`` if 0); ``run_time_s``;
 #   ``error``: why the demo failed (a refused argument or the first run that stopped),

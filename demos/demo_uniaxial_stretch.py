@@ -26,7 +26,8 @@
 #
 # * ``summary.json``: ``parameters``; ``children_occupancy`` (particles of ``--rule`` in each
 #   child of a parent); ``formulations.<F|Fbar>``: ``steps`` (per converged step: ``step``,
-#   ``stretch``, ``tau22_mean``, ``tau22_min``, ``tau22_max``, ``tau22_q25``, ``tau22_q75``,
+#   ``load`` (u / Δu), ``size``, ``reason`` (why the step has its size), ``stretch``,
+#   ``tau22_mean``, ``tau22_min``, ``tau22_max``, ``tau22_q25``, ``tau22_q75``,
 #   ``tau22_weighted`` (Σ V₀ τ₂₂ / Σ V₀ = reaction × height / initial volume),
 #   ``tau22_analytical``, ``reaction_top``, ``newton_iterations``, ``cuts``, ``residuals``),
 #   ``max_rel_error_mean``, ``max_rel_error_mean_plastic``, ``spread`` (max − min per step),

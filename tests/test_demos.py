@@ -66,6 +66,7 @@ def test_uniaxial_stretch_with_steps_chosen_by_the_solver_is_exact(tmp_path):
         steps = s["formulations"][form]["steps"]
         sizes[form] = [st["size"] for st in steps]
         assert sizes[form][0] == pytest.approx(0.1) and max(sizes[form]) <= 1.0 + 1e-12
+        assert steps[0]["reason"] == ("initial" if form == "F" else "schedule")
         assert sum(sizes[form]) == pytest.approx(4.0, rel=1e-12) and len(steps) > 4
         lam = 1.0 + 0.4 * np.cumsum(sizes[form]) / 2.0
         for st, lk in zip(steps, lam, strict=True):

@@ -70,6 +70,7 @@ def test_the_column_scene_records_its_steps():
     assert failure is None
     if COMM.rank == 0:
         assert rec["step_sizes"] == pytest.approx([0.5, 1.5, 2.0])
+        assert rec["step_reasons"] == ["schedule", "schedule", "target"]
         assert len(rec["newton_iterations"]) == 3
 
 

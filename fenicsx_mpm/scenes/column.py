@@ -110,7 +110,8 @@ def run_column(
         On rank 0 the record (``h``, ``error`` (relative particle L² norm of σ_yy against
         exact), ``max_abs_error`` (/ ρ₀ g l₀), ``crossed`` (fraction of particles not in
         their initial cell), ``top_displacement`` (mean u_y of the top layer of children),
-        ``newton_iterations``, ``step_sizes`` (in nominal steps), ``failed_at_step``, and
+        ``newton_iterations``, ``step_sizes`` (in nominal steps), ``step_reasons``,
+        ``failed_at_step``, and
         the particles' ``Y`` and ``sigma``),
         ``{}`` elsewhere; and why a step failed, or ``None``.
     """
@@ -160,11 +161,12 @@ def run_column(
     writer = ParticleWriter(comm, particle_file) if particle_file is not None else None
     if writer is not None:
         writer.write(0.0, prob.particles)
-    iterations, sizes, failed, failure = [], [], None, None
+    iterations, sizes, reasons, failed, failure = [], [], [], None, None
 
     def step_done(result, choice) -> None:
         iterations.append(result.iterations)
         sizes.append(result.size)
+        reasons.append(choice.reason)
         if writer is not None:
             writer.write(float(np.sum(sizes)) / column.steps, prob.particles)
 
@@ -203,13 +205,14 @@ def run_column(
         "top_displacement": float(np.mean(x[top, 1] - Y[top])),
         "newton_iterations": iterations,
         "step_sizes": sizes,
+        "step_reasons": reasons,
         "failed_at_step": failed,
         "Y": Y,
         "sigma": sig,
     }, failure
 
 
-RUN_LISTS = ("newton_iterations", "step_sizes")
+RUN_LISTS = ("newton_iterations", "step_sizes", "step_reasons")
 
 
 def refinement_study(
@@ -241,7 +244,7 @@ def refinement_study(
     Returns:
         On rank 0 ``{formulation: {h, error, rate (least-squares slope of log e against
         log h), rates (between successive meshes), max_abs_error, crossed,
-        top_displacement, newton_iterations, step_sizes, failed_at_step}, "g",
+        top_displacement, newton_iterations, step_sizes, step_reasons, failed_at_step}, "g",
         "top_displacement_exact"}``
         (``{}`` elsewhere); the finest run per formulation; the failures, in order.
     """

@@ -70,7 +70,8 @@ class StretchRun:
     Attributes:
         prob: The :class:`~fenicsx_mpm.problem.MPMProblem`.
         steps: One dict per converged step (rank 0; ``[]`` elsewhere): ``step``, ``load``
-            (nominal load steps applied so far: ``u / du``), ``size``, ``stretch``,
+            (nominal load steps applied so far: ``u / du``), ``size``, ``reason`` (why the step
+            has its size), ``stretch``,
             ``tau22_mean``, ``_min``, ``_max``, ``_q25``, ``_q75``, ``tau22_weighted``
             (Σ V₀ τ₂₂ / Σ V₀), ``tau22_analytical``, ``reaction_top``, ``newton_iterations``,
             ``cuts``, ``residuals``.
@@ -144,6 +145,7 @@ class StretchRun:
                 "step": result.step,
                 "load": self.load,
                 "size": result.size,
+                "reason": getattr(getattr(result, "choice", None), "reason", "schedule"),
                 "stretch": stretch,
                 "tau22_mean": float(tau22.mean()),
                 "tau22_min": float(tau22.min()),
