@@ -125,9 +125,9 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
         ),
         (
             "vane_large_paper_torque.png",
-            "Paper scale (91 392 particles, one per child) to 0.286 rad, stopped for time",
+            "Paper scale (91 392 particles, one per child) to 0.5 rad: 370 steps, 57 min",
             "`mpiexec -n 2 python demos/demo_vane_large_rotation.py --paper --formulation Fbar "
-            "--no-xdmf --checkpoint-every 50`",
+            "--no-xdmf --probe-after 4 --checkpoint-every 50`",
         ),
     ],
 }
