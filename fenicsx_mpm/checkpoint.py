@@ -490,11 +490,13 @@ def read_manifest(folder: str | Path, comm: MPI.Comm = MPI.COMM_SELF) -> dict[st
 def find_checkpoint(
     path: str | Path, formulation: str, comm: MPI.Comm = MPI.COMM_SELF
 ) -> Path | None:
-    """The checkpoint of a formulation in ``path``, or ``None`` (collective over ``comm``).
+    """The checkpoint of a formulation (or a run's name) in ``path``, or ``None``.
 
     Runs that keep one checkpoint per formulation (the demos' ``OUT/checkpoint_<F|Fbar>``)
-    are restarted from their output folder: ``path/checkpoint_<formulation>`` is looked at
-    first, then ``path`` itself; a checkpoint counts if its formulation is ``formulation``.
+    or per named run (``OUT/checkpoint_pile``) are restarted from their output folder:
+    ``path/checkpoint_<formulation>`` is looked at first, then ``path`` itself. A folder
+    named ``checkpoint_<formulation>`` counts; any other counts if the formulation of its
+    checkpoint is ``formulation``. Collective over ``comm``.
 
     Raises:
         CheckpointError: If a manifest found there is unreadable.
@@ -502,7 +504,9 @@ def find_checkpoint(
     path = Path(path)
     for folder in (path / f"checkpoint_{formulation}", path):
         if comm.bcast((folder / MANIFEST).is_file() if comm.rank == 0 else None, root=0):
-            if read_manifest(folder, comm)["settings"]["formulation"] == formulation:
+            settings = read_manifest(folder, comm)["settings"]
+            named = folder.name == f"checkpoint_{formulation}"
+            if named or settings["formulation"] == formulation:
                 return folder
     return None
 

@@ -228,3 +228,21 @@ def test_grid_following_the_soil_crosses_no_particle(tmp_path):
     assert max(s["particles_crossed"]) == 0  # an updated-Lagrangian FE: the soil keeps its cells
     assert max(s["lost_particles"]) == 0
     assert all(np.diff(s["torque"]) > 0) and s["torque"][0] > 0
+
+
+@pytest.mark.serial
+def test_installation_continues_from_its_checkpoint(tmp_path):
+    # The run's checkpoint is OUT/checkpoint_pile (named for the run, not a formulation):
+    # `--restart OUT` finds it and continues with the steps and forces of one straight run.
+    common = ("--dtheta", "0.002", "--no-xdmf", "--checkpoint-every", "1")
+    _, ref = run_demo(DEMO, tmp_path / "ref", "--rotation", "0.006", *common, timeout=600)
+    first, stop = tmp_path / "first", ref["rotation"][3]  # where ref stood after 4 steps
+    run_demo(DEMO, first, "--rotation", repr(stop), *common, timeout=600)
+    _, s = run_demo(
+        DEMO, tmp_path / "rest", "--rotation", "0.006", *common, "--restart", str(first),
+        timeout=600,
+    )  # fmt: skip
+    assert s["error"] is None and s["restarted_from"]["pile"] == 4
+    assert s["rotation"] == pytest.approx(ref["rotation"], rel=1e-12)
+    np.testing.assert_allclose(s["torque"], ref["torque"], rtol=1e-9)
+    np.testing.assert_allclose(s["vertical_force"], ref["vertical_force"], rtol=1e-9, atol=1e-12)
