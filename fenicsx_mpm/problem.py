@@ -622,8 +622,8 @@ class MPMProblem:
         )
 
     def _restore(self, saved) -> None:
-        self.gravity, self.particles, ug, motion, bodies, *rest = saved
-        self.last_increment, self._last_grid_rotation = rest
+        (self.gravity, self.particles, ug, motion, bodies, self.last_increment,
+         self._last_grid_rotation) = saved  # fmt: skip
         self.forms.Ug.x.array[:] = ug
         self.motion.set_state(motion)
         for body, state in bodies:

@@ -23,7 +23,7 @@ import numpy as np
 
 from fenicsx_mpm.motion import is_finite_number
 
-__all__ = ["AdaptiveSteps", "FixedSteps", "StepChoice", "StepController", "solve_to"]
+__all__ = ["AdaptiveSteps", "FixedSteps", "StepChoice", "StepController", "reason_of", "solve_to"]
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from fenicsx_mpm.meshes import create_five_tet_cube, cube_boundary_facets
 from fenicsx_mpm.migration import LostParticlesError
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.problem import ConvergenceError, MPMProblem
-from fenicsx_mpm.step_control import FixedSteps, StepController, solve_to
+from fenicsx_mpm.step_control import FixedSteps, StepController, reason_of, solve_to
 from fenicsx_mpm.subdivision import CHILD_NODES
 
 
@@ -145,7 +145,7 @@ class StretchRun:
                 "step": result.step,
                 "load": self.load,
                 "size": result.size,
-                "reason": getattr(getattr(result, "choice", None), "reason", "schedule"),
+                "reason": reason_of(result) or "schedule",
                 "stretch": stretch,
                 "tau22_mean": float(tau22.mean()),
                 "tau22_min": float(tau22.min()),
