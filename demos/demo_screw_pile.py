@@ -89,6 +89,10 @@ add("--tip", choices=["flat", "cone"], help=f"default {base.tip}")
 add("--advance-ratio", type=float, default=1.0, help="advance per revolution / pitch")
 add("--advance-per-rev", type=float, default=None, help="advance per revolution (overrides AR)")
 add("--rotation", type=float, default=0.03, help="total rotation (rad)")
+add("--first-rotation", type=float, default=0.0,
+    help="turn first by this much (rad, part of --rotation) at --first-advance-ratio")  # fmt: skip
+add("--first-advance-ratio", type=float, default=0.0,
+    help="the first stage's advance per revolution / pitch (0: turned in place)")  # fmt: skip
 add("--dtheta", type=float, default=0.006, help="largest rotation per step (rad)")
 add("--c-u", type=float, default=1.0, help="undrained strength at the ground")
 add("--cu-gradient", type=float, default=0.0, help="increase of c_u per unit depth")
@@ -178,12 +182,17 @@ except ValueError as err:
     errors.append(str(err))
 try:
     installation = pile.Installation(args.rotation, args.dtheta, args.advance_ratio,
-                                     args.advance_per_rev)  # fmt: skip
-except ValueError as err:
-    errors.append(str(err))
+                                     args.advance_per_rev, args.first_rotation,
+                                     args.first_advance_ratio)  # fmt: skip
+except ValueError as err:  # "Installation: NAME must ...": named by its option
+    name = str(err).split(":")[1].split()[0]
+    errors.append(f"--{name.replace('_', '-')}: {err}")
 if geometry is not None and geometry.num_helices == 0 and args.advance_per_rev is None:
     errors.append("--advance-per-rev: a plain shaft (--helices 0) has no pitch for "
                   "--advance-ratio; give its advance per revolution")  # fmt: skip
+if geometry is not None and geometry.num_helices == 0 and args.first_advance_ratio > 0.0:
+    errors.append("--first-advance-ratio: a plain shaft (--helices 0) has no pitch; "
+                  "turn it in place first (0) or give no first stage")  # fmt: skip
 if geometry is not None and soil is not None and installation is not None:
     try:
         pile.check_installation(geometry, soil, installation, args.max_compression)
@@ -208,6 +217,8 @@ parameters = {
     "advance_ratio": args.advance_ratio,
     "advance_per_rev": args.advance_per_rev,
     "rotation_total": args.rotation,
+    "first_rotation": args.first_rotation,
+    "first_advance_ratio": args.first_advance_ratio,
     "dtheta": args.dtheta,
     "fixed_ground": args.fixed_ground,
     "probe_after": args.probe_after,
@@ -291,6 +302,7 @@ totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particl
 # %%
 keys = ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
 keys += ("vertical_force_estimate", "particles_crossed", "lost_particles", "volume_change")
+keys += ("work_per_radian", "work_per_radian_estimate")
 keys += ("newton_solves", "cuts", "step_size", "step_reason", "step_time")
 rec = {k: [] for k in keys} | {"torque_parts": {}, "vertical_force_parts": {}}
 rec.update(failed=None, run_time=0.0)
@@ -321,10 +333,11 @@ def record(result, choice) -> None:
     """Take one converged step into the record (and checkpoint, write, report)."""
     done[0] += result.size
     rotation = done[0] * args.dtheta
-    advance = installation.advance(geometry, rotation)
+    advance = -body.translation[2]  # the pile's pose after the step
     torque, force = pile.pile_resultants(result)
     t_parts, f_parts = parts.resultants(prob)
-    est = pile.estimates(geometry, soil, installation, advance)
+    est = pile.estimates(geometry, soil, installation, advance, rotation)
+    apr = installation.advance_per_revolution(geometry, rotation)
     now = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particles)]))
     values = {
         "rotation": rotation,
@@ -333,6 +346,8 @@ def record(result, choice) -> None:
         "vertical_force": force,
         "torque_estimate": est["torque"],
         "vertical_force_estimate": est["vertical_force"],
+        "work_per_radian": pile.work_per_radian(torque, force, apr),
+        "work_per_radian_estimate": est["work_per_radian"],
         "particles_crossed": result.particles_crossed,
         "lost_particles": int(totals0[1] - now[1]),
         "volume_change": float(now[0] / totals0[0] - 1.0),
@@ -343,7 +358,7 @@ def record(result, choice) -> None:
         "step_time": result.wall_time,
     }
     for k, v in values.items():
-        rec[k].append(v)
+        rec.setdefault(k, []).append(v)  # setdefault: a record from before a key was added
     for name in t_parts:
         rec["torque_parts"].setdefault(name, []).append(t_parts[name])
         rec["vertical_force_parts"].setdefault(name, []).append(f_parts[name])
@@ -374,8 +389,11 @@ def record(result, choice) -> None:
 
 
 try:
-    solve_to(prob, installation.steps, controller, start=start, callback=record,
-             progress=run.rank0)  # fmt: skip
+    for stage_end in installation.stage_ends:
+        if stage_end - done[0] > 1e-9 * installation.steps:
+            pile.set_stage(body, geometry, installation, done[0] * args.dtheta)
+            solve_to(prob, stage_end, controller, start=done[0], callback=record,
+                     progress=run.rank0)  # fmt: skip
 except (ConvergenceError, LostParticlesError) as err:
     rec["failed"] = str(err)
 except CheckpointError as err:

@@ -31,6 +31,12 @@ DEMO = "demo_screw_pile.py"
         (["--advance-ratio", "40", "--rotation", "6.3"], "squeeze the compressing zone"),
         (["--helices", "0"], "--advance-per-rev: a plain shaft"),
         (["--max-strain", "0"], "--max-strain"),
+        (["--first-rotation", "-0.01"], "--first-rotation: .*must be finite and ≥ 0"),
+        (["--first-advance-ratio", "-1"], "--first-advance-ratio: .*must be ≥ 0"),
+        (
+            ["--helices", "0", "--advance-per-rev", "0.6", "--first-advance-ratio", "1"],
+            "--first-advance-ratio: a plain shaft",
+        ),  # fmt: skip
     ],
 )
 def test_demo_refuses_bad_input_before_any_work(tmp_path, args, match):
@@ -230,11 +236,63 @@ def test_grid_following_the_soil_crosses_no_particle(tmp_path):
     assert all(np.diff(s["torque"]) > 0) and s["torque"][0] > 0
 
 
+def test_installation_in_two_stages():
+    # Turned in place by 0.3 rad, then advanced at AR = 1.5: the advance, written out.
+    g = PILE_MESHES["small"]
+    inst = pile.Installation(1.0, 0.01, 1.5, first_rotation=0.3, first_advance_ratio=0.0)
+    assert inst.stage_ends == pytest.approx([30.0, 100.0])
+    assert inst.advance(g, 0.2) == 0.0 and inst.advance(g, 0.3) == 0.0
+    assert inst.advance(g, 0.8) == pytest.approx(1.5 * g.pitch * 0.5 / (2 * math.pi))
+    assert inst.advance(g) == pytest.approx(1.5 * g.pitch * 0.7 / (2 * math.pi))
+    assert inst.advance_per_step(g, 0.29) == 0.0  # a step starting in the first stage
+    assert inst.advance_per_step(g, 0.3) == pytest.approx(1.5 * g.pitch * 0.01 / (2 * math.pi))
+    # The estimate takes the shaft's helix angle of the stage: none while turned in place.
+    soil = pile.Soil()
+    assert pile.estimates(g, soil, inst, 0.0, 0.3)["shaft_helix_angle"] == 0.0
+    beta = math.degrees(math.atan2(1.5 * g.pitch / (2 * math.pi), g.shaft_radius))
+    assert pile.estimates(g, soil, inst, 0.0, 0.31)["shaft_helix_angle"] == pytest.approx(beta)
+    # A first stage beyond the run is the whole run (a piece of a run continued later).
+    whole = pile.Installation(0.2, 0.01, 1.5, first_rotation=0.3)
+    assert whole.stage_ends == pytest.approx([20.0]) and whole.advance(g) == 0.0
+
+
+@pytest.mark.serial
+def test_pile_turned_in_place_first_then_advanced(tmp_path):
+    # The pile is turned in place by 0.002 rad, then advanced pitch-matched to 0.004 rad.
+    # Its depth (the pose of the pile's motion) stays at the embedment through the first
+    # stage and then grows at p / 2π per radian; a step ends on the stage's end. Turned in
+    # place, the helix screws itself in, so the pile is pulled down (a negative force, as
+    # plain FE gives, demos/SCREW_PILE.md §4.1); advanced, it is pushed.
+    _, s = run_demo(
+        DEMO, tmp_path, "--rotation", "0.004", "--dtheta", "0.002", "--first-rotation", "0.002",
+        "--first-advance-ratio", "0", "--no-xdmf", timeout=600,
+    )  # fmt: skip
+    assert s["error"] is None and s["first_rotation"] == 0.002
+    g = PILE_MESHES["small"]
+    rot = np.array(s["rotation"])
+    assert np.any(np.isclose(rot, 0.002, rtol=1e-12, atol=0))
+    first = rot <= 0.002 * (1 + 1e-12)
+    rate = np.where(first, 0.0, g.pitch / (2 * math.pi))  # advance per radian, by stage
+    np.testing.assert_allclose(
+        s["depth"], g.embedment + np.maximum(rot - 0.002, 0.0) * g.pitch / (2 * math.pi),
+        rtol=1e-12,
+    )  # fmt: skip
+    np.testing.assert_allclose(
+        s["work_per_radian"], np.array(s["torque"]) + np.array(s["vertical_force"]) * rate,
+        rtol=1e-12,
+    )  # fmt: skip
+    force = np.array(s["vertical_force_parts"]["helix_0"])
+    assert np.all(force[first] < 0) and force[-1] > 0
+
+
 @pytest.mark.serial
 def test_installation_continues_from_its_checkpoint(tmp_path):
     # The run's checkpoint is OUT/checkpoint_pile (named for the run, not a formulation):
     # `--restart OUT` finds it and continues with the steps and forces of one straight run.
-    common = ("--dtheta", "0.002", "--no-xdmf", "--checkpoint-every", "1")
+    # The pile is turned in place first, to 0.004 rad: the first piece stops in that stage,
+    # and the continued run goes on in it and then advances.
+    common = ("--dtheta", "0.002", "--no-xdmf", "--checkpoint-every", "1",
+              "--first-rotation", "0.004")  # fmt: skip
     _, ref = run_demo(DEMO, tmp_path / "ref", "--rotation", "0.006", *common, timeout=600)
     first, stop = tmp_path / "first", ref["rotation"][3]  # where ref stood after 4 steps
     run_demo(DEMO, first, "--rotation", repr(stop), *common, timeout=600)
@@ -246,3 +304,5 @@ def test_installation_continues_from_its_checkpoint(tmp_path):
     assert s["rotation"] == pytest.approx(ref["rotation"], rel=1e-12)
     np.testing.assert_allclose(s["torque"], ref["torque"], rtol=1e-9)
     np.testing.assert_allclose(s["vertical_force"], ref["vertical_force"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(s["depth"], ref["depth"], rtol=1e-12)
+    assert s["depth"][-1] > ref["depth"][0] == PILE_MESHES["small"].embedment

@@ -139,13 +139,21 @@ class Soil:
 class Installation:
     """How the pile is installed.
 
+    The pile turns at a constant rate and advances at ``advance_ratio``; optionally it first
+    turns by ``first_rotation`` at ``first_advance_ratio`` (for example 0: turned in place
+    until the soil at the plates yields, then advanced). The vertical force of a
+    pitch-matched helix depends on that history (``demos/SCREW_PILE.md`` §4.3).
+
     Attributes:
-        rotation: Total rotation (rad, > 0).
+        rotation: Total rotation (rad, > 0), the first stage included.
         dtheta: Rotation of a nominal load step (rad, > 0).
         advance_ratio: AR = advance per revolution / pitch (1 pitch-matched, < 1
             over-flighting, > 1 under-flighting); ignored if ``advance_per_rev`` is given.
         advance_per_rev: The advance per revolution directly (a pile without a helix), or
             ``None``.
+        first_rotation: Rotation of the first stage (rad, ≥ 0; 0: none). A first stage
+            beyond ``rotation`` is the whole run (one piece of a run continued later).
+        first_advance_ratio: The first stage's advance per revolution / pitch.
 
     Raises:
         ValueError: Naming the parameter.
@@ -155,23 +163,42 @@ class Installation:
     dtheta: float = 0.02
     advance_ratio: float = 1.0
     advance_per_rev: float | None = None
+    first_rotation: float = 0.0
+    first_advance_ratio: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("rotation", "dtheta"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"Installation: {name} must be finite and > 0, got {value!r}")
-        if not (math.isfinite(self.advance_ratio) and self.advance_ratio >= 0.0):
-            raise ValueError(f"Installation: advance_ratio must be ≥ 0, got {self.advance_ratio}")
+        for name in ("advance_ratio", "first_advance_ratio"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"Installation: {name} must be ≥ 0, got {value}")
         if self.advance_per_rev is not None and not (
             math.isfinite(self.advance_per_rev) and self.advance_per_rev >= 0.0
         ):
             raise ValueError(
                 f"Installation: advance_per_rev must be ≥ 0, got {self.advance_per_rev}"
             )
+        if not (math.isfinite(self.first_rotation) and self.first_rotation >= 0.0):
+            raise ValueError(
+                f"Installation: first_rotation must be finite and ≥ 0, got {self.first_rotation!r}"
+            )
 
-    def advance_per_revolution(self, geometry: PileGeometry) -> float:
-        """The advance of the pile per revolution."""
+    def in_first_stage(self, rotation: float) -> bool:
+        """Whether the pile, turned by ``rotation``, is still in (or ending) the first stage.
+
+        A step that ends on the stage's end belongs to it.
+        """
+        return rotation <= self.first_rotation * (1.0 + 1e-12)
+
+    def advance_per_revolution(
+        self, geometry: PileGeometry, rotation: float | None = None
+    ) -> float:
+        """The advance per revolution of the main stage, or of the stage at ``rotation``."""
+        if rotation is not None and self.first_rotation > 0 and self.in_first_stage(rotation):
+            return self.first_advance_ratio * geometry.pitch
         if self.advance_per_rev is not None:
             return float(self.advance_per_rev)
         return self.advance_ratio * geometry.pitch
@@ -179,12 +206,33 @@ class Installation:
     def advance(self, geometry: PileGeometry, rotation: float | None = None) -> float:
         """The pile's advance after ``rotation`` (default: the whole installation)."""
         rot = self.rotation if rotation is None else rotation
-        return self.advance_per_revolution(geometry) * rot / (2.0 * math.pi)
+        first = min(rot, self.first_rotation)
+        return (
+            self.first_advance_ratio * geometry.pitch * first
+            + self.advance_per_revolution(geometry) * (rot - first)
+        ) / (2.0 * math.pi)
+
+    def advance_per_step(self, geometry: PileGeometry, rotation: float) -> float:
+        """The advance per nominal step of the step that starts at ``rotation``."""
+        starts_first = self.first_rotation > 0 and rotation < self.first_rotation * (1 - 1e-12)
+        apr = (
+            self.first_advance_ratio * geometry.pitch
+            if starts_first
+            else self.advance_per_revolution(geometry)
+        )
+        return apr * self.dtheta / (2.0 * math.pi)
 
     @property
     def steps(self) -> float:
         """The installation in nominal load steps."""
         return self.rotation / self.dtheta
+
+    @property
+    def stage_ends(self) -> list[float]:
+        """Where each stage ends, in nominal load steps."""
+        inside = 0.0 < self.first_rotation < self.rotation
+        first = [self.first_rotation / self.dtheta] if inside else []
+        return [*first, self.steps]
 
 
 def check_installation(
@@ -212,8 +260,12 @@ def check_installation(
 
 
 def pile_body(geometry: PileGeometry, installation: Installation) -> RigidBodyMotion:
-    """The pile's motion per nominal step: clockwise from above, advancing downwards."""
-    advance = installation.advance_per_revolution(geometry) * installation.dtheta / (2 * math.pi)
+    """The pile's motion per nominal step, as it starts.
+
+    It turns clockwise from above and advances downwards; ``set_stage`` changes the advance
+    between stages.
+    """
+    advance = installation.advance_per_step(geometry, 0.0)
     return RigidBodyMotion(
         AXIS,
         (0.0, 0.0, 0.0),
@@ -221,6 +273,13 @@ def pile_body(geometry: PileGeometry, installation: Installation) -> RigidBodyMo
         translation_per_step=(0.0, 0.0, -advance),
         name="pile",
     )
+
+
+def set_stage(
+    body: RigidBodyMotion, geometry: PileGeometry, installation: Installation, rotation: float
+) -> None:
+    """Give ``body`` the advance of the stage whose next step starts at ``rotation``."""
+    body.translation_per_step = (0.0, 0.0, -installation.advance_per_step(geometry, rotation))
 
 
 def pile_grid(geometry: PileGeometry, body: RigidBodyMotion, max_compression: float) -> ZonedGrid:
@@ -386,24 +445,40 @@ def gravity(soil: Soil) -> np.ndarray | None:
     return np.array([0.0, 0.0, -GRAVITY]) if soil.unit_weight > 0.0 else None
 
 
+def work_per_radian(torque: float, vertical_force: float, advance_per_rev: float) -> float:
+    """The work done on the soil per radian turned, T + F v / ω.
+
+    A limit analysis fixes this (the dissipation of the mechanism), not always T and F
+    apart: at AR = 1 any pressure jump across a plate that slides along itself does no
+    work, so the vertical force there depends on the history (``demos/SCREW_PILE.md`` §4.3).
+    """
+    return torque + vertical_force * advance_per_rev / (2.0 * math.pi)
+
+
 def estimates(
-    geometry: PileGeometry, soil: Soil, installation: Installation, advance: float = 0.0
+    geometry: PileGeometry,
+    soil: Soil,
+    installation: Installation,
+    advance: float = 0.0,
+    rotation: float | None = None,
 ) -> dict:
     """The analytical decomposition of the steady torque and vertical force, by part.
 
     Evaluated with the pile's tip ``advance`` deeper than its embedment. Pitch-matched
     installation is assumed for the helix faces (they slide along themselves); the shaft
-    uses the helix angle of the actual motion, ``tan β = v / (ω r_s)``.
+    uses the helix angle of the actual motion, ``tan β = v / (ω r_s)``, that of the stage
+    at ``rotation`` (default: the main stage).
 
     Returns:
         ``torque`` and ``vertical_force`` (totals), ``torque_parts`` and
-        ``vertical_force_parts`` (shaft, helix_<k>, tip), the terms of each helix
+        ``vertical_force_parts`` (shaft, helix_<k>, tip), ``work_per_radian`` (what the
+        mechanism dissipates per radian turned), the terms of each helix
         (``helix_terms``), ``N_tip`` and ``N_edge``.
     """
     g, a = geometry, soil.alpha
     rs, R, t, p = g.shaft_radius, g.helix_radius, g.plate_thickness, g.pitch
     tip_depth = g.embedment + advance
-    apr = installation.advance_per_revolution(g)
+    apr = installation.advance_per_revolution(g, rotation)
     beta = math.atan2(apr / (2.0 * math.pi), rs)
     shaft_top, shaft_bottom = 0.0, tip_depth - g.tip_height  # the shaft in the soil
     length = max(shaft_bottom - shaft_top, 0.0)
@@ -432,9 +507,11 @@ def estimates(
     half = math.radians(g.cone_angle) / 2.0 if g.tip == "cone" else math.pi / 2.0
     torque_parts["tip"] = a * (2 * math.pi / 3) * cu_tip * rs**3 / math.sin(half)
     force_parts["tip"] = (N_TIP * cu_tip + soil.unit_weight * GRAVITY * tip_depth) * math.pi * rs**2
+    torque, force = sum(torque_parts.values()), sum(force_parts.values())
     return {
-        "torque": sum(torque_parts.values()),
-        "vertical_force": sum(force_parts.values()),
+        "torque": torque,
+        "vertical_force": force,
+        "work_per_radian": work_per_radian(torque, force, apr),
         "torque_parts": torque_parts,
         "vertical_force_parts": force_parts,
         "helix_terms": terms,
