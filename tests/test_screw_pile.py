@@ -36,7 +36,7 @@ DEMO = "demo_screw_pile.py"
         (
             ["--helices", "0", "--advance-per-rev", "0.6", "--first-advance-ratio", "1"],
             "--first-advance-ratio: a plain shaft",
-        ),  # fmt: skip
+        ),
     ],
 )
 def test_demo_refuses_bad_input_before_any_work(tmp_path, args, match):
