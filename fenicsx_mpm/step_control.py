@@ -35,7 +35,8 @@ class StepChoice:
         reason: ``"initial"``, ``"schedule"``, ``"grow"`` (few Newton solves), ``"keep"``,
             ``"probe"`` (larger after a run of kept steps), ``"newton"`` (too many solves),
             ``"strain"`` (the strain bound), ``"cut"`` (the last step was cut),
-            ``"max"``/``"min"`` (a bound), ``"target"`` (trimmed to land on the target).
+            ``"max"``/``"min"`` (a bound), ``"finish"`` (the last two steps share what is
+            left), ``"target"`` (trimmed to land on the target).
     """
 
     size: float
@@ -43,7 +44,15 @@ class StepChoice:
 
 
 class StepController(ABC):
-    """Proposes the size of the next load step from the steps taken so far."""
+    """Proposes the size of the next load step from the steps taken so far.
+
+    Attributes:
+        shares_last_steps: Whether :func:`solve_to` may split what is left between the
+            last two steps rather than end on a sliver (not for a schedule, whose sizes
+            are the user's).
+    """
+
+    shares_last_steps = False
 
     @abstractmethod
     def propose(self) -> StepChoice:
@@ -90,6 +99,10 @@ class FixedSteps(StepController):
 class AdaptiveSteps(StepController):
     """Step sizes chosen from Newton's effort and the strain of the last step.
 
+    Near the target, where the proposed step would leave less than itself, the last two
+    steps share what is left (``"finish"``, then ``"target"``), so that no run ends on a
+    sliver of a step.
+
     After a converged step of size ``s`` with ``n`` Newton solves and largest child strain
     ``e`` (:attr:`~fenicsx_mpm.problem.StepResult.strain_increment`), the next size is
     ``s · min(f_n, f_e)`` clipped to ``[min_size, max_size]``, with
@@ -99,7 +112,7 @@ class AdaptiveSteps(StepController):
     failed attempt). A step that had to be cut continues from the size that converged. A
     step trimmed to land on the target leaves the proposal as it was (unless Newton needed
     too many solves even so), so that a run continued to a further target takes the steps
-    it would have taken in one go.
+    it would have taken in one go; so does a step shortened to share the rest.
 
     With ``probe_after = k``, after ``k`` kept steps in a row the next is ``growth`` times
     larger (``"probe"``). Where particles cross cells at every step Newton's solves hardly
@@ -128,6 +141,8 @@ class AdaptiveSteps(StepController):
             ``growth ≤ 1``, ``shrink`` outside (0, 1), ``target_solves < 1``,
             ``max_solves < target_solves``, a ``max_strain ≤ 0`` or ``probe_after < 1``.
     """
+
+    shares_last_steps = True
 
     def __init__(
         self,
@@ -205,7 +220,8 @@ class AdaptiveSteps(StepController):
             self._next = StepChoice(self._clip(min(converged)), "cut")
             return
         n = result.iterations
-        if reason_of(result) == "target" and size < self._next.size and n <= self.max_solves:
+        trimmed = reason_of(result) in ("target", "finish")
+        if trimmed and size < self._next.size and n <= self.max_solves:
             return  # a step trimmed to land on the target says nothing of a full one
         if n < self.target_solves:
             factor, reason = self.growth, "grow"
@@ -250,6 +266,10 @@ def solve_to(
 ) -> list:
     """Take steps of the sizes ``controller`` chooses until they add up to ``target``.
 
+    The last step is trimmed to land on the target; with a controller that
+    :attr:`~StepController.shares_last_steps`, a proposal that would leave less than itself
+    for the last step is halved with it instead.
+
     Args:
         prob: The :class:`~fenicsx_mpm.problem.MPMProblem`.
         target: The total, in nominal load steps (e.g. with ``angle_per_step = 1e-4``,
@@ -286,6 +306,11 @@ def solve_to(
         remaining = target - done
         if choice.size >= remaining - tail:
             choice = StepChoice(remaining, "target")
+        elif controller.shares_last_steps and remaining < 2.0 * choice.size:
+            # The proposal would leave a sliver for the last step: the two share what is
+            # left. (After a long step, a much shorter one ends where particles that just
+            # crossed cells have barely yielded again, and its reading dips.)
+            choice = StepChoice(0.5 * remaining, "finish")
         result = prob.solve_step(choice.size)
         result.choice = choice
         controller.accept(result)

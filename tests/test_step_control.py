@@ -151,8 +151,22 @@ def test_a_step_trimmed_to_the_target_leaves_the_proposal():
     assert first[-1].choice.reason == "target"
     rest = solve_to(prob, 6.0, again, start=1.3, progress=False)
     sizes = [r.size for r in straight]
-    cut = len(first) - 1  # the straight run's step at 1.3, trimmed in the first run
+    # The straight run's step at 1.3, shortened in the first run (to share the rest with
+    # the last one, or trimmed).
+    cut = next(i for i, r in enumerate(first) if r.choice.reason in ("finish", "target"))
     assert [r.size for r in first[:cut]] == pytest.approx(sizes[:cut], rel=1e-12)
     assert first[-1].size < sizes[cut]
     # The continued run goes on with the straight run's size there, not the trimmed one.
     assert (rest[0].size, rest[0].choice.reason) == (pytest.approx(sizes[cut]), "grow")
+
+
+def test_the_last_two_steps_share_a_rest_shorter_than_two_steps():
+    """A proposal that would leave less than itself for the last step is halved with it
+    (no sliver at the end); a schedule keeps its sizes and trims the last."""
+    prob = _stretch_problem()
+    results = solve_to(prob, 2.5, AdaptiveSteps(initial=1.0, max_size=1.0), progress=False)
+    assert [r.size for r in results] == pytest.approx([1.0, 0.75, 0.75], rel=1e-12)
+    assert [r.choice.reason for r in results] == ["initial", "finish", "target"]
+    np.testing.assert_allclose(prob.particles.F[:, 1, 1], 1.0 + 2.5 * DU / L, rtol=1e-10)
+    schedule = solve_to(_stretch_problem(), 2.5, FixedSteps([1.0]), progress=False)
+    assert [r.size for r in schedule] == pytest.approx([1.0, 1.0, 0.5], rel=1e-12)
