@@ -50,8 +50,8 @@
 # `dtheta_min`, `target_solves`, `max_solves`, `max_strain`, `probe_after`), `step_size`† and
 # `step_reason`† (each step's rotation and why it has it: `initial`, `grow`, `keep`,
 # `probe`, `newton`, `strain`, `cut`, `max`, `min`, `finish`, `target`, or `schedule`),
-# `restarted_from`† and `checkpoints`†. A failed run exits with status 1 and one line on stderr, and still writes
-# summary.json with the steps that converged.
+# `restarted_from`† and `checkpoints`†. A failed run exits with status 1 and one line on
+# stderr, and still writes summary.json with the steps that converged.
 
 # %%
 import argparse
