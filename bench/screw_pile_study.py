@@ -3,6 +3,7 @@
     python bench/screw_pile_study.py --group study         # AR, pitch and α (~50 min)
     python bench/screw_pile_study.py --group convergence   # disc, helix, shaft on 3 meshes
     python bench/screw_pile_study.py --group diagnostics   # the helix's vertical force (20 min)
+    python bench/screw_pile_study.py --group history       # how the installation started
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -95,7 +96,26 @@ GROUPS["diagnostics"] = {
 """What the helix's vertical force is not: the helix far above the tip, a compressible soil;
 the disc with its faces refined too; the default installation to 1 rad (15 min); and the
 soil kept elastic (c_u = 1000)."""
-ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
+# Does the pitch-matched helix's vertical force depend on how the installation started?
+# The pile turned in place first, or advanced faster first, then pitch-matched; on the
+# small mesh and on the fine one (twice as fine at the helix's edges and the shaft).
+LONG = ["--max-strain", "0.2"]
+
+
+def _staged(first: str, ratio: str, total: str) -> list[str]:
+    return ["--first-rotation", first, "--first-advance-ratio", ratio, "--rotation", total, *LONG]
+
+
+GROUPS["history"] = {
+    "turned_first": (_staged("0.05", "0", "0.45"), None),
+    "AR2_first_0.05": (_staged("0.05", "2", "0.45"), None),
+    "AR2_first_0.2": (_staged("0.2", "2", "0.8"), None),
+    "fine_AR1": (["--rotation", "0.6", *LONG], "helix_fine"),
+    "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
+}
+"""The straight installation to 1.63 rad it is compared with is
+``bench/results/screw_pile_to1.63rad_np2.json``."""
+ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8)
 
 
 def make_mesh(name: str, folder: Path) -> Path:
@@ -173,6 +193,8 @@ def digest(summary: dict, cmd: list[str]) -> dict:
         k: summary[k] for k in ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
     }
     row["series"]["helix_force"] = summary["vertical_force_parts"].get("helix_0")
+    row["first_rotation"] = summary.get("first_rotation", 0.0)
+    row["first_advance_ratio"] = summary.get("first_advance_ratio", 0.0)
     return row
 
 
