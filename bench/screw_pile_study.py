@@ -98,7 +98,8 @@ the disc with its faces refined too; the default installation to 1 rad (15 min);
 soil kept elastic (c_u = 1000)."""
 # Does the pitch-matched helix's vertical force depend on how the installation started?
 # The pile turned in place first, or advanced faster first, then pitch-matched; on the
-# small mesh and on the fine one (twice as fine at the helix's edges and the shaft).
+# small mesh, on it with the helix's faces refined five-fold, and on the fine mesh (twice
+# as fine at the helix's edges and the shaft).
 LONG = ["--max-strain", "0.2"]
 
 
@@ -110,7 +111,8 @@ GROUPS["history"] = {
     "turned_first": (_staged("0.05", "0", "0.45"), None),
     "AR2_first_0.05": (_staged("0.05", "2", "0.45"), None),
     "AR2_first_0.2": (_staged("0.2", "2", "0.8"), None),
-    "fine_AR1": (["--rotation", "0.6", *LONG], "helix_fine"),
+    "faces_0.0125_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_faces_0.0125"),
+    "faces_0.0125_AR1": (["--rotation", "0.6", *LONG], "helix_faces_0.0125"),
     "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
 }
 """The straight installation to 1.63 rad it is compared with is
