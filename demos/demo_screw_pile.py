@@ -8,7 +8,9 @@
 # the ground (`fenicsx_mpm.motion.ZonedGrid`); the pile is rough (its surface nodes move
 # with it). The motion is given as a rotation per step and the **advancement ratio** AR =
 # advance per revolution / pitch (1 pitch-matched, < 1 over-flighting, > 1
-# under-flighting), or an advance per revolution for a pile without a helix. The soil is
+# under-flighting), or an advance per revolution for a pile without a helix; the pile may
+# first turn by `--first-rotation` at `--first-advance-ratio` (0: turned in place), then
+# go on at `--advance-ratio`. The soil is
 # von Mises clay with `c_u = c_u0 + k z`, optionally with weight (geostatic stress set
 # before the pile moves) and a weaker interface layer (α c_u in the cells touching the
 # pile). Steps are chosen by the solver (`fenicsx_mpm.step_control.AdaptiveSteps`), at most
@@ -21,6 +23,8 @@
 # python demos/demo_screw_pile.py --helices 0 --advance-per-rev 0.63   # a plain shaft, 45°
 # python demos/demo_screw_pile.py --paper              # the finer mesh (meshed with gmsh)
 # python demos/demo_screw_pile.py --grid follow --rotation 0.05   # updated-Lagrangian FE check
+# python demos/demo_screw_pile.py --first-rotation 0.05 --first-advance-ratio 0 --rotation 0.2
+#                                                      # turned in place first, then advanced
 # ```
 #
 # Outputs in `--out`: `summary.json`; `forces.png` (torque and vertical force against
@@ -32,7 +36,9 @@
 # `vertical_force_parts` (shaft, helix_<k>, tip), `torque_faces` and
 # `vertical_force_faces` (each helix's part on its bottom and top faces, its rim and its
 # leading and trailing end faces), `torque_estimate` and
-# `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`),
+# `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`), `work_per_radian`
+# and `work_per_radian_estimate` (T + F v/ω, the work done on the soil per radian turned,
+# with v/ω the advance per radian of the step's stage),
 # `particles_crossed`, `lost_particles`, `volume_change`, `newton_solves`, `cuts`,
 # `step_size`, `step_reason`, `step_time`, `run_time`; the parameters; `steady`
 # (the mean of the last quarter of the run against the estimate); `helix_soil` (at the
