@@ -110,13 +110,13 @@ def _staged(first: str, ratio: str, total: str) -> list[str]:
 GROUPS["history"] = {
     "turned_first": (_staged("0.05", "0", "0.45"), None),
     "AR2_first_0.05": (_staged("0.05", "2", "0.45"), None),
-    "AR2_first_0.2": (_staged("0.2", "2", "0.8"), None),
+    "AR2_first_0.2": (_staged("0.2", "2", "0.6"), None),
     "faces_0.0125_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_faces_0.0125"),
-    "faces_0.0125_AR1": (["--rotation", "0.6", *LONG], "helix_faces_0.0125"),
+    "faces_0.0125_AR1_long": (["--rotation", "0.6", *LONG], "helix_faces_0.0125"),
     "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
 }
-"""The straight installation to 1.63 rad it is compared with is
-``bench/results/screw_pile_to1.63rad_np2.json``."""
+STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
+"""The straight installation to 1.63 rad the history group is compared with."""
 ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8)
 
 
@@ -195,6 +195,7 @@ def digest(summary: dict, cmd: list[str]) -> dict:
         k: summary[k] for k in ("rotation", "depth", "torque", "vertical_force", "torque_estimate")
     }
     row["series"]["helix_force"] = summary["vertical_force_parts"].get("helix_0")
+    row["series"]["work_per_radian"] = summary.get("work_per_radian")
     row["first_rotation"] = summary.get("first_rotation", 0.0)
     row["first_advance_ratio"] = summary.get("first_advance_ratio", 0.0)
     return row
@@ -296,9 +297,17 @@ def figure(group: str, rows: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
+    if group == "history":  # the straight installation, as far as the runs go
+        last = max(row["series"]["rotation"][-1] for row in rows.values())
+        straight = json.loads(STRAIGHT.read_text())
+        k = sum(r <= last + 1e-9 for r in straight["rotation"])
+        series = {key: straight[key][:k] for key in ("rotation", "depth", "torque")}
+        series["vertical_force"] = straight["vertical_force"][:k]
+        series["helix_force"] = straight["vertical_force_parts"]["helix_0"][:k]
+        rows = {"AR = 1 from the start (to 1.63 rad)": {"series": series}, **rows}
     for name, row in rows.items():
         s = row["series"]
-        style = "--" if "p0.2" in name else "-"
+        style = "k-" if "from the start" in name else "--" if "p0.2" in name else "-"
         axes[0, 0].plot(s["depth"], s["torque"], style, label=name)
         axes[0, 1].plot(s["depth"], s["vertical_force"], style, label=name)
         axes[1, 0].plot(s["rotation"], s["vertical_force"], style, label=name)
