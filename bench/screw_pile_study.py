@@ -114,6 +114,9 @@ GROUPS["history"] = {
     "faces_0.0125_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_faces_0.0125"),
     "faces_0.0125_AR1_long": (["--rotation", "0.6", *LONG], "helix_faces_0.0125"),
     "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
+    # Four times as stiff a soil: is the steady force the soil's stiffness or its strength?
+    "E2000_AR1": (["--E", "2000", "--rotation", "0.6", *LONG], None),
+    "E2000_AR2_first_0.2": (["--E", "2000", *_staged("0.2", "2", "0.6")], None),
 }
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""

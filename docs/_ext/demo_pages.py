@@ -61,6 +61,12 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
             "pitches 0.1 and 0.2, α = 0.5, and the helix turned in place",
             "`python bench/screw_pile_study.py --group study` (2 ranks per run)",
         ),
+        (
+            "screw_pile_history.png",
+            "The pitch-matched force after a start turned in place or advanced at AR = 2, "
+            "against the pile pitch-matched from the start: every start reaches one force",
+            "`python bench/screw_pile_study.py --group history` (2 ranks per run)",
+        ),
     ],
     "demo_uniaxial_stretch": [
         (
