@@ -308,6 +308,9 @@ def figure(group: str, rows: dict, path: Path) -> None:
         series["vertical_force"] = straight["vertical_force"][:k]
         series["helix_force"] = straight["vertical_force_parts"]["helix_0"][:k]
         rows = {"AR = 1 from the start (to 1.63 rad)": {"series": series}, **rows}
+        for ax, key in ((axes[0, 1], "vertical_force"), (axes[1, 0], "vertical_force")):
+            ax.axhline(straight[key][-1], color="k", ls=":", lw=1)  # where it is at 1.63 rad
+        axes[1, 1].axhline(straight["vertical_force_parts"]["helix_0"][-1], color="k", ls=":")
     for name, row in rows.items():
         s = row["series"]
         style = "k-" if "from the start" in name else "--" if "p0.2" in name else "-"
@@ -327,7 +330,10 @@ def figure(group: str, rows: dict, path: Path) -> None:
         ax.set_ylabel(ylabel)
         ax.axhline(0.0, color="grey", lw=0.5)
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"screw pile, {group}: c_u = 1, E = 500, ν = 0.49, F̄, mixed integration")
+    fig.suptitle(
+        f"screw pile, {group}: c_u = 1, E = 500 (unless named), ν = 0.49, F̄, mixed integration"
+        + ("; dotted: the straight run at 1.63 rad" if group == "history" else "")
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
