@@ -3,7 +3,7 @@
     python bench/screw_pile_study.py --group study         # AR, pitch and α (~50 min)
     python bench/screw_pile_study.py --group convergence   # disc, helix, shaft on 3 meshes
     python bench/screw_pile_study.py --group diagnostics   # the helix's vertical force (20 min)
-    python bench/screw_pile_study.py --group history       # how the installation started
+    python bench/screw_pile_study.py --group history       # the steady force (80 min)
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -99,7 +99,7 @@ soil kept elastic (c_u = 1000)."""
 # Does the pitch-matched helix's vertical force depend on how the installation started?
 # The pile turned in place first, or advanced faster first, then pitch-matched; on the
 # small mesh, on it with the helix's faces refined five-fold, and on the fine mesh (twice
-# as fine at the helix's edges and the shaft).
+# as fine at the helix's edges and the shaft). About 80 minutes on 2 ranks.
 LONG = ["--max-strain", "0.2"]
 
 
@@ -112,7 +112,6 @@ GROUPS["history"] = {
     "AR2_first_0.05": (_staged("0.05", "2", "0.45"), None),
     "AR2_first_0.2": (_staged("0.2", "2", "0.6"), None),
     "faces_0.0125_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_faces_0.0125"),
-    "faces_0.0125_AR1_long": (["--rotation", "0.6", *LONG], "helix_faces_0.0125"),
     "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
     # Four times as stiff a soil: is the steady force the soil's stiffness or its strength?
     "E2000_AR1": (["--E", "2000", "--rotation", "0.6", *LONG], None),
