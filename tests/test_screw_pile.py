@@ -289,15 +289,17 @@ def test_pile_turned_in_place_first_then_advanced(tmp_path):
 def test_installation_continues_from_its_checkpoint(tmp_path):
     # The run's checkpoint is OUT/checkpoint_pile (named for the run, not a formulation):
     # `--restart OUT` finds it and continues with the steps and forces of one straight run.
-    # The pile is turned in place first, to 0.004 rad: the first piece stops in that stage,
-    # and the continued run goes on in it and then advances.
-    common = ("--dtheta", "0.002", "--no-xdmf", "--checkpoint-every", "1",
+    # The straight run keeps its state after step 4 (`--checkpoint-every 4`), where the pile,
+    # turned in place first to 0.004 rad, is still in that stage: the continued run goes on
+    # in it and then advances. (A first piece run to a target of its own would end on its
+    # own "finish" step, not on the straight run's steps.)
+    common = ("--dtheta", "0.002", "--no-xdmf", "--checkpoint-every", "4",
               "--first-rotation", "0.004")  # fmt: skip
-    _, ref = run_demo(DEMO, tmp_path / "ref", "--rotation", "0.006", *common, timeout=600)
-    first, stop = tmp_path / "first", ref["rotation"][3]  # where ref stood after 4 steps
-    run_demo(DEMO, first, "--rotation", repr(stop), *common, timeout=600)
+    ref_out = tmp_path / "ref"
+    _, ref = run_demo(DEMO, ref_out, "--rotation", "0.006", *common, timeout=600)
+    assert len(ref["rotation"]) > 4 and ref["rotation"][3] < 0.004
     _, s = run_demo(
-        DEMO, tmp_path / "rest", "--rotation", "0.006", *common, "--restart", str(first),
+        DEMO, tmp_path / "rest", "--rotation", "0.006", *common, "--restart", str(ref_out),
         timeout=600,
     )  # fmt: skip
     assert s["error"] is None and s["restarted_from"]["pile"] == 4
