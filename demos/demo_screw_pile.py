@@ -10,11 +10,10 @@
 # advance per revolution / pitch (1 pitch-matched, < 1 over-flighting, > 1
 # under-flighting), or an advance per revolution for a pile without a helix; the pile may
 # first turn by `--first-rotation` at `--first-advance-ratio` (0: turned in place), then
-# go on at `--advance-ratio`. The soil is
-# von Mises clay with `c_u = c_u0 + k z`, optionally with weight (geostatic stress set
-# before the pile moves) and a weaker interface layer (α c_u in the cells touching the
-# pile). Steps are chosen by the solver (`fenicsx_mpm.step_control.AdaptiveSteps`), at most
-# `--dtheta` each.
+# go on at `--advance-ratio`. The soil is von Mises clay with `c_u = c_u0 + k z`,
+# optionally with weight (geostatic stress set before the pile moves) and a weaker
+# interface layer (α c_u in the cells touching the pile). Steps are chosen by the solver
+# (`fenicsx_mpm.step_control.AdaptiveSteps`), at most `--dtheta` each.
 #
 # ```
 # python demos/demo_screw_pile.py                      # the committed small mesh, AR = 1

@@ -191,36 +191,35 @@ class Installation:
 
         A step that ends on the stage's end belongs to it.
         """
-        return rotation <= self.first_rotation * (1.0 + 1e-12)
+        return self.first_rotation > 0 and rotation <= self.first_rotation * (1.0 + 1e-12)
+
+    def _stage_advance_per_rev(self, geometry: PileGeometry, first: bool) -> float:
+        if first:
+            return self.first_advance_ratio * geometry.pitch
+        if self.advance_per_rev is not None:
+            return float(self.advance_per_rev)
+        return self.advance_ratio * geometry.pitch
 
     def advance_per_revolution(
         self, geometry: PileGeometry, rotation: float | None = None
     ) -> float:
         """The advance per revolution of the main stage, or of the stage at ``rotation``."""
-        if rotation is not None and self.first_rotation > 0 and self.in_first_stage(rotation):
-            return self.first_advance_ratio * geometry.pitch
-        if self.advance_per_rev is not None:
-            return float(self.advance_per_rev)
-        return self.advance_ratio * geometry.pitch
+        first = rotation is not None and self.in_first_stage(rotation)
+        return self._stage_advance_per_rev(geometry, first)
 
     def advance(self, geometry: PileGeometry, rotation: float | None = None) -> float:
         """The pile's advance after ``rotation`` (default: the whole installation)."""
         rot = self.rotation if rotation is None else rotation
         first = min(rot, self.first_rotation)
         return (
-            self.first_advance_ratio * geometry.pitch * first
-            + self.advance_per_revolution(geometry) * (rot - first)
+            self._stage_advance_per_rev(geometry, True) * first
+            + self._stage_advance_per_rev(geometry, False) * (rot - first)
         ) / (2.0 * math.pi)
 
     def advance_per_step(self, geometry: PileGeometry, rotation: float) -> float:
         """The advance per nominal step of the step that starts at ``rotation``."""
         starts_first = self.first_rotation > 0 and rotation < self.first_rotation * (1 - 1e-12)
-        apr = (
-            self.first_advance_ratio * geometry.pitch
-            if starts_first
-            else self.advance_per_revolution(geometry)
-        )
-        return apr * self.dtheta / (2.0 * math.pi)
+        return self._stage_advance_per_rev(geometry, starts_first) * self.dtheta / (2 * math.pi)
 
     @property
     def steps(self) -> float:
@@ -448,9 +447,10 @@ def gravity(soil: Soil) -> np.ndarray | None:
 def work_per_radian(torque: float, vertical_force: float, advance_per_rev: float) -> float:
     """The work done on the soil per radian turned, T + F v / ω.
 
-    A limit analysis fixes this (the dissipation of the mechanism), not always T and F
-    apart: at AR = 1 any pressure jump across a plate that slides along itself does no
-    work, so the vertical force there depends on the history (``demos/SCREW_PILE.md`` §4.3).
+    A limit analysis of a mechanism fixes this (its dissipation), not T and F apart: at
+    AR = 1 a pressure jump across a plate that slides along itself does no work. The runs
+    find both the work and the force the same whatever the start (``demos/SCREW_PILE.md``
+    §4.3).
     """
     return torque + vertical_force * advance_per_rev / (2.0 * math.pi)
 
