@@ -4,6 +4,8 @@
     python bench/screw_pile_study.py --group convergence   # disc, helix, shaft on 3 meshes
     python bench/screw_pile_study.py --group diagnostics   # the helix's vertical force (20 min)
     python bench/screw_pile_study.py --group history       # the steady force (80 min)
+    python bench/screw_pile_study.py --group steady        # what it depends on (35 min)
+    python bench/screw_pile_study.py --group disc_edges    # the disc's limit on one mesh
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -44,6 +46,15 @@ MESHES = {
     "disc_faces_finer": ["pitch=0", "size_helix=0.00625", "size_faces=0.00625"],
     "helix_faces_0.025": ["size_faces=0.025"],
     "helix_faces_0.0125": ["size_faces=0.0125"],
+    "disc_edges_0.003": ["pitch=0", "size_helix=0.003", "size_faces=0.00625"],
+    "disc_edges_0.003_shaft_0.00875": [
+        "pitch=0",
+        "size_helix=0.003",
+        "size_faces=0.00625",
+        "size_shaft=0.00875",
+    ],
+    "soil_wide": ["soil_radius=2"],
+    "soil_wide_deep": ["soil_radius=2", "soil_depth=1.5"],
 }
 
 # Runs: name -> (demo arguments, mesh of MESHES or None for the demo's own).
@@ -116,6 +127,30 @@ GROUPS["history"] = {
     # Four times as stiff a soil: is the steady force the soil's stiffness or its strength?
     "E2000_AR1": (["--E", "2000", "--rotation", "0.6", *LONG], None),
     "E2000_AR2_first_0.2": (["--E", "2000", *_staged("0.2", "2", "0.6")], None),
+}
+# The disc's limit on one mesh: its edges at 0.003 and its faces at 0.00625 (75 000
+# parents; with both at 0.00625 the disc is 3.9 % over the limit, the rim carrying most),
+# then the shaft refined too (0.00875, 113 000 parents), for the shaft's part.
+GROUPS["disc_edges"] = {
+    "disc_edges_0.003": (
+        ["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.012"],
+        "disc_edges_0.003",
+    ),
+    "disc_edges_0.003_shaft_0.00875": (
+        ["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.012"],
+        "disc_edges_0.003_shaft_0.00875",
+    ),
+}
+# What the steady pitch-matched force depends on, each from the start that overshoots (0.2
+# rad at AR = 2, then AR = 1 to 0.6 rad): the soil's container (the small mesh's fixed wall
+# at r = 4 R moved to 8 R, and its base, 0.6 below the tip, to 1.5 below), the tip's
+# displaced soil (the helix 0.35 above the cone's top instead of 0.05) and the soil's
+# compressibility (ν = 0.3).
+GROUPS["steady"] = {
+    "wide_deep_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "soil_wide_deep"),
+    "wide_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "soil_wide"),
+    "high_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_high"),
+    "nu0.3_AR2_first_0.2": (["--nu", "0.3", *_staged("0.2", "2", "0.6")], None),
 }
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
@@ -310,17 +345,26 @@ def figure(group: str, rows: dict, path: Path) -> None:
         for ax, key in ((axes[0, 1], "vertical_force"), (axes[1, 0], "vertical_force")):
             ax.axhline(straight[key][-1], color="k", ls=":", lw=1)  # where it is at 1.63 rad
         axes[1, 1].axhline(straight["vertical_force_parts"]["helix_0"][-1], color="k", ls=":")
+    if group == "steady":  # the same start in the small mesh's container
+        history = json.loads((ROOT / "bench" / "results" / "screw_pile_history.json").read_text())
+        rows = {
+            "small mesh (wall r = 1, base 0.6 below the tip)": history["runs"]["AR2_first_0.2"],
+            **rows,
+        }
+    advance = group == "steady"  # the raised helix's pile starts deeper
     for name, row in rows.items():
         s = row["series"]
         style = "k-" if "from the start" in name else "--" if "p0.2" in name else "-"
-        axes[0, 0].plot(s["depth"], s["torque"], style, label=name)
-        axes[0, 1].plot(s["depth"], s["vertical_force"], style, label=name)
+        depth = [d - s["depth"][0] for d in s["depth"]] if advance else s["depth"]
+        axes[0, 0].plot(depth, s["torque"], style, label=name)
+        axes[0, 1].plot(depth, s["vertical_force"], style, label=name)
         axes[1, 0].plot(s["rotation"], s["vertical_force"], style, label=name)
         if s["helix_force"] is not None:
             axes[1, 1].plot(s["rotation"], s["helix_force"], style, label=name)
+    depth_label = "advance of the tip" if advance else "tip depth"
     labels = (
-        ("tip depth", "driving torque"),
-        ("tip depth", "downward force (total)"),
+        (depth_label, "driving torque"),
+        (depth_label, "downward force (total)"),
         ("rotation (rad)", "downward force (total)"),
         ("rotation (rad)", "downward force on the helix"),
     )
@@ -368,7 +412,7 @@ def main() -> None:
     picture = ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png"
     if args.group == "convergence":
         convergence_figure(summaries, picture)
-    else:
+    elif args.group != "disc_edges":  # a disc turned in place: its numbers are the record
         figure(args.group, rows, picture)
     print(f"wrote {out}")
 

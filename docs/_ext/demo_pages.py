@@ -67,6 +67,12 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
             "against the pile pitch-matched from the start: every start reaches one force",
             "`python bench/screw_pile_study.py --group history` (2 ranks per run)",
         ),
+        (
+            "screw_pile_steady.png",
+            "The pitch-matched force in a container twice as wide and deeper, with the helix "
+            "raised above the tip, and at ν = 0.3: the thrust is none of these",
+            "`python bench/screw_pile_study.py --group steady` (2 ranks per run)",
+        ),
     ],
     "demo_uniaxial_stretch": [
         (
