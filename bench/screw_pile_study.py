@@ -6,6 +6,7 @@
     python bench/screw_pile_study.py --group history       # the steady force (80 min)
     python bench/screw_pile_study.py --group steady        # what it depends on (35 min)
     python bench/screw_pile_study.py --group disc_edges    # the disc's limit on one mesh
+    python bench/screw_pile_study.py --group helix_edges   # the helix's torque, 2 meshes
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -53,6 +54,8 @@ MESHES = {
         "size_faces=0.00625",
         "size_shaft=0.00875",
     ],
+    "helix_edges_0.006": ["size_helix=0.006", "size_faces=0.0125"],
+    "helix_edges_0.003": ["size_helix=0.003", "size_faces=0.00625"],
     "soil_wide": ["soil_radius=2"],
     "soil_wide_deep": ["soil_radius=2", "soil_depth=1.5"],
 }
@@ -140,6 +143,12 @@ GROUPS["disc_edges"] = {
         ["--pitch", "0", "--advance-ratio", "0", "--rotation", "0.012"],
         "disc_edges_0.003_shaft_0.00875",
     ),
+}
+# The pitch-matched helix's torque on two meshes, the second twice as fine at the helix
+# (its edges and its faces); the shaft is left at the small mesh's 0.07 in both.
+GROUPS["helix_edges"] = {
+    "helix_edges_0.006": (["--rotation", "0.02"], "helix_edges_0.006"),
+    "helix_edges_0.003": (["--rotation", "0.02"], "helix_edges_0.003"),
 }
 # What the steady pitch-matched force depends on, each from the start that overshoots (0.2
 # rad at AR = 2, then AR = 1 to 0.6 rad): the soil's container (the small mesh's fixed wall
@@ -412,7 +421,7 @@ def main() -> None:
     picture = ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png"
     if args.group == "convergence":
         convergence_figure(summaries, picture)
-    elif args.group != "disc_edges":  # a disc turned in place: its numbers are the record
+    elif args.group not in ("disc_edges", "helix_edges"):  # short runs: their numbers tell
         figure(args.group, rows, picture)
     print(f"wrote {out}")
 
