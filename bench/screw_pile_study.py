@@ -161,6 +161,8 @@ GROUPS["steady"] = {
     "high_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_high"),
     "nu0.3_AR2_first_0.2": (["--nu", "0.3", *_staged("0.2", "2", "0.6")], None),
 }
+NO_FIGURE = ("disc_edges", "helix_edges")
+"""Groups of two short runs each, recorded by their numbers only."""
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
 ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8)
@@ -354,13 +356,13 @@ def figure(group: str, rows: dict, path: Path) -> None:
         for ax, key in ((axes[0, 1], "vertical_force"), (axes[1, 0], "vertical_force")):
             ax.axhline(straight[key][-1], color="k", ls=":", lw=1)  # where it is at 1.63 rad
         axes[1, 1].axhline(straight["vertical_force_parts"]["helix_0"][-1], color="k", ls=":")
+    advance = group == "steady"  # against the advance: the raised helix's pile starts deeper
     if group == "steady":  # the same start in the small mesh's container
         history = json.loads((ROOT / "bench" / "results" / "screw_pile_history.json").read_text())
         rows = {
             "small mesh (wall r = 1, base 0.6 below the tip)": history["runs"]["AR2_first_0.2"],
             **rows,
         }
-    advance = group == "steady"  # the raised helix's pile starts deeper
     for name, row in rows.items():
         s = row["series"]
         style = "k-" if "from the start" in name else "--" if "p0.2" in name else "-"
@@ -421,7 +423,7 @@ def main() -> None:
     picture = ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png"
     if args.group == "convergence":
         convergence_figure(summaries, picture)
-    elif args.group not in ("disc_edges", "helix_edges"):  # short runs: their numbers tell
+    elif args.group not in NO_FIGURE:
         figure(args.group, rows, picture)
     print(f"wrote {out}")
 
