@@ -7,6 +7,7 @@
     python bench/screw_pile_study.py --group steady        # what it depends on (35 min)
     python bench/screw_pile_study.py --group disc_edges    # the disc's limit on one mesh
     python bench/screw_pile_study.py --group helix_edges   # the helix's torque, 2 meshes
+    python bench/screw_pile_study.py --group pile_edges    # the pile's torque, 2 meshes
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -56,6 +57,9 @@ MESHES = {
     ],
     "helix_edges_0.006": ["size_helix=0.006", "size_faces=0.0125"],
     "helix_edges_0.003": ["size_helix=0.003", "size_faces=0.00625"],
+    "pile_edges_0.012": ["size_helix=0.012", "size_faces=0.025", "size_shaft=0.035"],
+    "pile_edges_0.006": ["size_helix=0.006", "size_faces=0.0125", "size_shaft=0.0175"],
+    "pile_edges_0.003": ["size_helix=0.003", "size_faces=0.00625", "size_shaft=0.00875"],
     "soil_wide": ["soil_radius=2"],
     "soil_wide_deep": ["soil_radius=2", "soil_depth=1.5"],
 }
@@ -161,7 +165,15 @@ GROUPS["steady"] = {
     "high_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_high"),
     "nu0.3_AR2_first_0.2": (["--nu", "0.3", *_staged("0.2", "2", "0.6")], None),
 }
-NO_FIGURE = ("disc_edges", "helix_edges")
+# The whole pile's torque at the demo's default rotation (0.03 rad, AR = 1) on three
+# meshes, each twice as fine as the last at the helix's edges and faces and at the shaft
+# and tip; the finest is the demo's `--paper` mesh.
+GROUPS["pile_edges"] = {
+    "pile_edges_0.012": ([], "pile_edges_0.012"),
+    "pile_edges_0.006": ([], "pile_edges_0.006"),
+    "pile_edges_0.003": ([], "pile_edges_0.003"),
+}
+NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges")
 """Groups of two short runs each, recorded by their numbers only."""
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
@@ -268,19 +280,38 @@ def richardson(coarse: float, medium: float, fine: float) -> dict:
     }
 
 
-# The quantities of each family of three meshes, with their exact answer.
+# Each family of three meshes halving the sizes, and its quantities with their exact answer.
+_SIZES = ("small", "fine", "finer")
 FAMILIES = {
-    "disc": [("torque", "helix_0", "disc_limit"), ("torque", "shaft", "shaft_bound")],
-    "helix": [("torque", "helix_0", "helix_estimate"), ("torque", None, "total_estimate")],
-    "shaft": [("torque", "shaft", "shaft_torque"), ("vertical_force", "shaft", "shaft_force")],
+    "disc": (
+        [f"disc_{m}" for m in _SIZES],
+        [("torque", "helix_0", "disc_limit"), ("torque", "shaft", "shaft_bound")],
+    ),
+    "helix": (
+        [f"helix_{m}" for m in _SIZES],
+        [("torque", "helix_0", "helix_estimate"), ("torque", None, "total_estimate")],
+    ),
+    "shaft": (
+        [f"shaft_{m}" for m in _SIZES],
+        [("torque", "shaft", "shaft_torque"), ("vertical_force", "shaft", "shaft_force")],
+    ),
+    "pile_edges": (
+        [f"pile_edges_{h}" for h in ("0.012", "0.006", "0.003")],
+        [
+            ("torque", None, "total_estimate"),
+            ("torque", "helix_0", "helix_estimate"),
+            ("torque", "shaft", "shaft_torque"),
+        ],
+    ),
 }
+EXTRAPOLATED = ("convergence", "pile_edges")
+"""Groups whose JSON holds the Richardson extrapolation of their families."""
 
 
 def extrapolations(summaries: dict) -> dict:
-    """Richardson extrapolation of each family (small, fine, finer) against its answer."""
+    """Richardson extrapolation of each family whose three runs are there, against its answer."""
     out = {}
-    for family, quantities in FAMILIES.items():
-        names = [f"{family}_{m}" for m in ("small", "fine", "finer")]
+    for family, (names, quantities) in FAMILIES.items():
         if not all(n in summaries for n in names):
             continue
         est = summaries[names[-1]]["estimate_parts"]
@@ -417,7 +448,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "meshes": {k: MESHES[k] for k in MESHES},
         "runs": rows,
-        "extrapolations": extrapolations(summaries) if args.group == "convergence" else {},
+        "extrapolations": extrapolations(summaries) if args.group in EXTRAPOLATED else {},
     }
     out.write_text(json.dumps(record, indent=1) + "\n")
     picture = ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png"

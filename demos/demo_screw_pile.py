@@ -20,7 +20,7 @@
 # mpiexec -n 2 python demos/demo_screw_pile.py         # the same on two ranks
 # python demos/demo_screw_pile.py --pitch 0 --advance-ratio 0   # a disc turned in place
 # python demos/demo_screw_pile.py --helices 0 --advance-per-rev 0.63   # a plain shaft, 45°
-# python demos/demo_screw_pile.py --paper              # the finer mesh (meshed with gmsh)
+# python demos/demo_screw_pile.py --paper              # the paper mesh (meshed with gmsh)
 # python demos/demo_screw_pile.py --grid follow --rotation 0.05   # updated-Lagrangian FE check
 # python demos/demo_screw_pile.py --first-rotation 0.05 --first-advance-ratio 0 --rotation 0.2
 #                                                      # turned in place first, then advanced
@@ -109,7 +109,8 @@ add("--alpha", type=float, default=1.0, help="adhesion factor of the interface l
 add(
     "--mesh",
     default="small",
-    help="small, fine, finer, or an XDMF file (its geometry from the JSON meshes/pile.py wrote)",
+    help="small, fine, finer, paper, or an XDMF file (its geometry from the JSON meshes/pile.py "
+    "wrote)",
 )
 add("--formulation", choices=["F", "Fbar"], default="Fbar")
 add("--integration", choices=INTEGRATIONS, default="mixed", help="mixed: the ground is free")
@@ -136,11 +137,12 @@ add("--fixed-ground", action="store_true", help="fix the ground surface (a check
 add("--write-every", type=int, default=0, help="XDMF/VTKHDF every k steps (0: first, last)")
 add("--no-xdmf", action="store_true")
 add("--out", type=Path, default=Path("out/screw_pile"))
-add("--paper", action="store_true", help="the finer mesh (4 times as fine at the helix, shaft)")
+add("--paper", action="store_true",
+    help="the paper mesh (helix edges at 0.003, faces at 0.00625, shaft at 0.00875)")  # fmt: skip
 add_checkpoint_arguments(parser)
 args = parser.parse_args()
 if args.paper:
-    args.mesh = "finer"
+    args.mesh = "paper"
 comm = MPI.COMM_WORLD
 run = DemoRun(comm, args.out)
 
@@ -299,7 +301,7 @@ totals0 = comm.allreduce(np.array([prob.particles.volume.sum(), len(prob.particl
 # to `--dtheta`), and every step records the torque and vertical force, total and by part,
 # beside the analytical estimate at the current depth. On the small mesh the torque levels
 # off from about 0.012 rad on, 21 % above the estimate (a coarse band at the helix faces;
-# 6.9 % on the `--paper` mesh). With mixed integration (the default) the run goes on to
+# 0.9 % on the `--paper` mesh). With mixed integration (the default) the run goes on to
 # 0.2 rad in 4 Newton solves per step (5.4 min on 2 ranks), and to 1 rad, where the
 # downward force levels off near 1.0, 2.8 times the estimate (demos/SCREW_PILE.md); with
 # standard integration Newton stalled at 0.039 rad. The default stops at 0.03 rad.

@@ -307,10 +307,13 @@ PILE_MESHES: dict[str, PileGeometry] = {
     "small": PileGeometry(),
     "fine": PileGeometry(size_helix=0.0125, size_shaft=0.035),
     "finer": PileGeometry(size_helix=0.00625, size_shaft=0.0175),
+    "paper": PileGeometry(size_helix=0.003, size_faces=0.00625, size_shaft=0.00875),
 }
 """Named pile meshes: ``small`` (committed, the default), ``fine`` and ``finer`` (twice and
-four times as fine at the helix edges and the shaft; made on request by ``meshes/pile.py
---name fine`` or ``--name finer``, or meshed by the demo when missing)."""
+four times as fine at the helix edges and the shaft), and ``paper`` (the plates' faces
+refined too, their edges eight times as fine as ``small``'s: the demo's ``--paper``). All
+but ``small`` are made on request by ``meshes/pile.py --name NAME``, or meshed by the demo
+when missing."""
 
 
 def _add_pile(gmsh, g: PileGeometry) -> list[tuple[int, int]]:

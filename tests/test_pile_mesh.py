@@ -465,7 +465,7 @@ def test_load_errors_and_round_trip(mpi_tmp_path, disc):
     comm.barrier()
     with pytest.raises(ValueError, match="has no grid named 'cell_tags', 'facet_tags'"):
         load_pile_mesh(comm, path)
-    with pytest.raises(ValueError, match=r"Accepted: a named mesh \(fine, finer, small\)"):
+    with pytest.raises(ValueError, match=r"Accepted: a named mesh \(fine, finer, paper, small\)"):
         load_pile_mesh(comm, "coarse")
 
 
