@@ -7,7 +7,8 @@
     python bench/screw_pile_study.py --group steady        # what it depends on (35 min)
     python bench/screw_pile_study.py --group disc_edges    # the disc's limit on one mesh
     python bench/screw_pile_study.py --group helix_edges   # the helix's torque, 2 meshes
-    python bench/screw_pile_study.py --group pile_edges    # the pile's torque, 2 meshes
+    python bench/screw_pile_study.py --group pile_edges    # the pile's torque, 3 meshes
+    python bench/screw_pile_study.py --group shaft_slip    # the plain shaft, longer, finer
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -60,6 +61,7 @@ MESHES = {
     "pile_edges_0.012": ["size_helix=0.012", "size_faces=0.025", "size_shaft=0.035"],
     "pile_edges_0.006": ["size_helix=0.006", "size_faces=0.0125", "size_shaft=0.0175"],
     "pile_edges_0.003": ["size_helix=0.003", "size_faces=0.00625", "size_shaft=0.00875"],
+    "shaft_0.00875": ["num_helices=0", "size_shaft=0.00875"],
     "soil_wide": ["soil_radius=2"],
     "soil_wide_deep": ["soil_radius=2", "soil_depth=1.5"],
 }
@@ -173,7 +175,14 @@ GROUPS["pile_edges"] = {
     "pile_edges_0.006": ([], "pile_edges_0.006"),
     "pile_edges_0.003": ([], "pile_edges_0.003"),
 }
-NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges")
+# The plain shaft at 45° (the convergence group's shaft family): on the finer mesh turned
+# 0.1 rad instead of 0.03 (is its torque's excess the stress not yet turned to the slip?),
+# and on a mesh twice as fine again at the shaft.
+GROUPS["shaft_slip"] = {
+    "shaft_finer_to0.1": ([*SHAFT_45, "--rotation", "0.1"], "shaft_finer"),
+    "shaft_0.00875": ([*SHAFT_45, "--rotation", "0.03"], "shaft_0.00875"),
+}
+NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges", "shaft_slip")
 """Groups of two short runs each, recorded by their numbers only."""
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
