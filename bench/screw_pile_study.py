@@ -17,8 +17,8 @@ Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by defaul
 ``RUNS/meshes``. Writes ``bench/results/screw_pile_<group>.json`` (per run: the command,
 the mesh's parents and particles, the run time, the Newton solves, and the torque and
 downward force, total and by part, at a few rotations and at the end; for the convergence
-group, each family's Richardson extrapolation of its three meshes against its exact
-answer) and the figure ``bench/figures/screw_pile_<group>.png``.
+and pile_edges groups, each family's Richardson extrapolation of its three meshes against
+its exact answer) and the figure ``bench/figures/screw_pile_<group>.png``.
 """
 
 import argparse
@@ -183,7 +183,7 @@ GROUPS["shaft_slip"] = {
     "shaft_0.00875": ([*SHAFT_45, "--rotation", "0.03"], "shaft_0.00875"),
 }
 NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges", "shaft_slip")
-"""Groups of two short runs each, recorded by their numbers only."""
+"""Groups of a few meshes each, recorded by their numbers only (no figure)."""
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
 ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8)
