@@ -34,7 +34,9 @@
 # force: negative when the pile pulls itself in), `torque_parts` and
 # `vertical_force_parts` (shaft, helix_<k>, tip), `torque_faces` and
 # `vertical_force_faces` (each helix's part on its bottom and top faces, its rim and its
-# leading and trailing end faces), `torque_estimate` and
+# leading and trailing end faces), `helix_face_tractions` (each helix's bottom and top
+# faces together: `shear_torque`, `shear_force`, `normal_torque`, `normal_force`, the
+# reactions split into their shear and their pressure on the plate), `torque_estimate` and
 # `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`), `work_per_radian`
 # and `work_per_radian_estimate` (T + F v/ω, the work done on the soil per radian turned,
 # with v/ω the advance per radian of the step's stage),
@@ -375,6 +377,10 @@ def record(result, choice) -> None:
         for helix, by_face in faces.items():
             for face, pair in by_face.items():
                 table.setdefault(helix, {}).setdefault(face, []).append(pair[i])
+    table = rec.setdefault("helix_face_tractions", {})  # absent from older records
+    for helix, split in parts.face_tractions(prob).items():
+        for key, value in split.items():
+            table.setdefault(helix, {}).setdefault(key, []).append(value)
     rec["estimate_parts"] = {k: est[k] for k in ("torque_parts", "vertical_force_parts")}
     rec.update(N_tip=est["N_tip"], N_edge=est["N_edge"], helix_terms=est["helix_terms"])
     rec["run_time"] = time.perf_counter() - t0

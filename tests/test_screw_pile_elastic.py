@@ -22,7 +22,12 @@ from fenicsx_mpm import MPMProblem
 from fenicsx_mpm.forms import displacement_space
 from fenicsx_mpm.pile_mesh import PILE_MESHES, load_pile_mesh
 from fenicsx_mpm.scenes import pile
-from fenicsx_mpm.scenes.pile_elastic import HELIX_FACES, elastic_reactions, helix_face_groups
+from fenicsx_mpm.scenes.pile_elastic import (
+    HELIX_FACES,
+    elastic_reactions,
+    face_traction_split,
+    helix_face_groups,
+)
 
 DTHETA = 1e-4
 """The step: small enough that the finite-strain terms stay below 1e-4 of the answer."""
@@ -93,3 +98,56 @@ def test_helix_face_groups_cover_the_plate_by_its_exact_areas():
     exact = [face, face, 2 * math.pi * R * t, t * (R - rs), t * (R - rs)]
     for name, a, b in zip(HELIX_FACES, found, exact, strict=True):
         assert a == pytest.approx(b, rel=1e-2), name
+
+
+def test_face_traction_split_prices_shear_by_the_decomposition_and_pressure_by_no_work():
+    """Tractions on the small mesh's helix faces, with answers exact for the helicoid.
+
+    A shear ``τ`` along the pile's screw motion gives the decomposition's faces' terms
+    exactly, ``2 (2π/3) τ (R³ − r_s³)`` and ``2 τ p (R − r_s)``; a pressure ``P_b`` under
+    the plate and ``P_t`` over it gives ``(P_b − P_t) π (R² − r_s²)`` down and, as it does
+    no work in that motion, ``−p / 2π`` times that of torque. Each facet's traction is
+    lumped at its centroid; the normals are the facets' own, not the helicoid's formula.
+    """
+    import dolfinx.mesh
+
+    comm = MPI.COMM_WORLD
+    g = PILE_MESHES["small"]
+    msh, _, facet_tags = load_pile_mesh(comm, "small")
+    facets = facet_tags.find(g.tags()["helix_0"])
+    facets = facets[facets < msh.topology.index_map(2).size_local]
+    x = msh.geometry.x[dolfinx.mesh.entities_to_geometry(msh, 2, facets)]
+    centroid = x.mean(axis=1)
+    groups = helix_face_groups(centroid, g)
+    rs, R, p = g.shaft_radius, g.helix_radius, g.pitch
+    c = p / (2 * math.pi)
+    # Each facet's area vector, turned to point up (out of the top face, into the bottom).
+    area = 0.5 * np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])
+    area *= np.sign(area[:, 2])[:, None]
+    a = np.linalg.norm(area, axis=1)
+    r = np.hypot(centroid[:, 0], centroid[:, 1])
+    e_theta = np.column_stack([-centroid[:, 1], centroid[:, 0], np.zeros(len(r))]) / r[:, None]
+    # The pile turns clockwise from above and goes down: its faces' points move along
+    # −(r e_θ + c e_z); a rough face drags the soil that way.
+    motion = -(r[:, None] * e_theta + c * np.array([0.0, 0.0, 1.0]))
+    motion /= np.linalg.norm(motion, axis=1)[:, None]
+    tau, p_bottom, p_top = 0.7, 2.0, 0.5
+    shear = tau * a[:, None] * motion
+    pressure = np.where(groups[:, None] == 0, -p_bottom, p_top) * area
+    centre = np.zeros(3)
+    self_comm = MPI.COMM_SELF  # summed over ranks below
+
+    def split(f):
+        out = face_traction_split(centroid, f, groups, centre, self_comm, p)
+        return {k: comm.allreduce(np.array(v), op=MPI.SUM) for k, v in out.items()}
+
+    on_shear, on_pressure = split(shear), split(pressure)
+    faces_torque = 2 * (2 * math.pi / 3) * tau * (R**3 - rs**3)
+    faces_force = 2 * tau * p * (R - rs)
+    assert on_shear["shear"][0] == pytest.approx(faces_torque, rel=1e-2)
+    assert on_shear["shear"][1] == pytest.approx(faces_force, rel=1e-2)
+    assert np.abs(on_shear["normal"]).max() < 1e-2 * faces_force
+    thrust = (p_bottom - p_top) * math.pi * (R**2 - rs**2)
+    assert on_pressure["normal"][1] == pytest.approx(thrust, rel=1e-2)
+    assert on_pressure["normal"][0] == pytest.approx(-c * thrust, rel=1e-2)
+    assert np.abs(on_pressure["shear"]).max() < 1e-2 * c * thrust

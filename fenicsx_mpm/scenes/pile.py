@@ -42,7 +42,11 @@ from fenicsx_mpm.motion import RigidBodyMotion, ZonedGrid
 from fenicsx_mpm.particles import ParticleSet
 from fenicsx_mpm.pile_mesh import PileGeometry
 from fenicsx_mpm.projection import project_dg0, project_p1
-from fenicsx_mpm.scenes.pile_elastic import face_resultants, helix_face_groups
+from fenicsx_mpm.scenes.pile_elastic import (
+    face_resultants,
+    face_traction_split,
+    helix_face_groups,
+)
 from fenicsx_mpm.vtkhdf import MeshVTKHDFWriter, ParticleVTKHDFWriter
 
 __all__ = [
@@ -336,6 +340,7 @@ class PileParts:
             self.nodes[name] = mine[mine < owned]
         self.nodes = {name: self.nodes[name] for name in parts}  # in the parts' order
         self.comm = prob.comm
+        self.pitch = float(geometry.pitch)
         # Each helix node's face, from where it starts (the grid's nodes at the start).
         x0 = prob.grid_nodes
         self.faces = {
@@ -378,6 +383,28 @@ class PileParts:
         for name, groups in self.faces.items():
             nodes = self.nodes[name]
             out[name] = face_resultants(x[nodes], r[nodes], groups, centre, self.comm)
+        return out
+
+    def face_tractions(self, prob) -> dict[str, dict[str, float]]:
+        """Each helix's faces' torque and force, split into shear and pressure, last step.
+
+        Returns:
+            By helix: ``shear_torque``, ``shear_force``, ``normal_torque`` and
+            ``normal_force`` of its bottom and top faces together
+            (:func:`~fenicsx_mpm.scenes.pile_elastic.face_traction_split`).
+        """
+        r = prob.last_out_of_balance.reshape(-1, 3)
+        x = prob.grid_nodes
+        centre = next(bc for bc in prob.bcs if bc.name == "pile").reference_point()
+        out = {}
+        for name, groups in self.faces.items():
+            nodes = self.nodes[name]
+            split = face_traction_split(x[nodes], r[nodes], groups, centre, self.comm, self.pitch)
+            out[name] = {
+                f"{kind}_{what}": split[kind][i]
+                for kind in ("shear", "normal")
+                for i, what in enumerate(("torque", "force"))
+            }
         return out
 
 

@@ -8,7 +8,9 @@ centroids) it is the independent check of an installation's first step; in P2 on
 meshes it gives the elastic answer converged with the mesh.
 
 :func:`helix_face_groups` sorts a helix's nodes into its bottom and top faces, its rim and
-its leading and trailing end faces, so that a reaction can be split where it acts.
+its leading and trailing end faces, so that a reaction can be split where it acts;
+:func:`face_traction_split` splits the faces' reactions into their shear and their normal
+part (the pressure, which does no work when the plate moves along itself).
 """
 
 import math
@@ -28,7 +30,14 @@ from fenicsx_mpm.forms import iso_element
 from fenicsx_mpm.pile_mesh import PileGeometry
 from fenicsx_mpm.subdivision import child_quadrature
 
-__all__ = ["HELIX_FACES", "elastic_reactions", "face_resultants", "helix_face_groups"]
+__all__ = [
+    "HELIX_FACES",
+    "elastic_reactions",
+    "face_resultants",
+    "face_traction_split",
+    "helicoid_normals",
+    "helix_face_groups",
+]
 
 HELIX_FACES = ("bottom", "top", "rim", "leading_end", "trailing_end")
 """The groups of :func:`helix_face_groups`, in the order of their indices."""
@@ -87,6 +96,67 @@ def face_resultants(
         local[i] = -m[2], -f[sel, 2].sum()
     total = comm.allreduce(local, op=MPI.SUM)
     return {name: (float(total[i, 0]), float(total[i, 1])) for i, name in enumerate(HELIX_FACES)}
+
+
+def helicoid_normals(x: np.ndarray, pitch: float) -> np.ndarray:
+    """Unit normals, pointing up, of the right-handed helicoids of ``pitch`` through ``x``.
+
+    A helicoid ``z − p θ / 2π = const`` about the ``z`` axis has the normal
+    ``e_z − p / (2π r) e_θ`` at radius ``r``, whatever its level and how far it has turned,
+    so the normal of a plate that has turned and advanced is read from where its nodes are.
+
+    Args:
+        x: Points off the axis, ``shape=(m, 3)``.
+        pitch: The rise per turn (``0``: flat, the normal is ``e_z``).
+    """
+    r = np.hypot(x[:, 0], x[:, 1])
+    e_theta = np.column_stack([-x[:, 1] / r, x[:, 0] / r, np.zeros(len(x))])
+    n = -(pitch / (2 * math.pi * r))[:, None] * e_theta
+    n[:, 2] += 1.0
+    return n / np.linalg.norm(n, axis=1)[:, None]
+
+
+def face_traction_split(
+    x: np.ndarray,
+    f: np.ndarray,
+    groups: np.ndarray,
+    centre: np.ndarray,
+    comm: MPI.Comm,
+    pitch: float,
+) -> dict[str, tuple[float, float]]:
+    """Driving torque and downward force of a helix's bottom and top faces, split (collective).
+
+    Each face node's reaction is split into its part normal to the plate (the pressure) and
+    its part in the plate (the shear). In a screw motion along the plate itself (the advance
+    ratio 1) a node moves in the plate, so the normal part does no work: its torque and
+    force satisfy ``T + F p / 2π = 0`` and the rigid–plastic decomposition, which prices the
+    faces' shear only, leaves it undetermined. The shear part is what the decomposition's
+    faces' terms estimate.
+
+    Args:
+        x: Current positions of the helix's nodes (owned ones only), ``shape=(m, 3)``.
+        f: The force the pile puts on the soil at them, ``shape=(m, 3)``.
+        groups: :func:`helix_face_groups` of the nodes (``0``, ``1``: bottom and top).
+        centre: A point of the pile's axis (the z axis) now.
+        comm: The communicator.
+        pitch: The plate's pitch.
+
+    Returns:
+        ``shear`` and ``normal``: ``(torque, force)`` of the two faces together.
+    """
+    on_faces = groups <= 1
+    xf, ff = x[on_faces], f[on_faces]
+    n = helicoid_normals(xf, pitch)
+    normal = np.sum(ff * n, axis=1)[:, None] * n
+    local = np.zeros((2, 2))
+    for i, part in enumerate((ff - normal, normal)):
+        m = np.cross(xf - centre, part).sum(axis=0)
+        local[i] = -m[2], -part[:, 2].sum()
+    total = comm.allreduce(local, op=MPI.SUM)
+    return {
+        "shear": (float(total[0, 0]), float(total[0, 1])),
+        "normal": (float(total[1, 0]), float(total[1, 1])),
+    }
 
 
 def elastic_reactions(
