@@ -9,6 +9,7 @@
     python bench/screw_pile_study.py --group helix_edges   # the helix's torque, 2 meshes
     python bench/screw_pile_study.py --group pile_edges    # the pile's torque, 3 meshes
     python bench/screw_pile_study.py --group shaft_slip    # the plain shaft, longer, finer
+    python bench/screw_pile_study.py --group turns         # over turns, coarse (90 min)
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -62,6 +63,8 @@ MESHES = {
     "pile_edges_0.006": ["size_helix=0.006", "size_faces=0.0125", "size_shaft=0.0175"],
     "pile_edges_0.003": ["size_helix=0.003", "size_faces=0.00625", "size_shaft=0.00875"],
     "shaft_0.00875": ["num_helices=0", "size_shaft=0.00875"],
+    "coarse": ["size_helix=0.05", "size_shaft=0.14"],
+    "coarse_p0.2": ["pitch=0.2", "size_helix=0.05", "size_shaft=0.14"],
     "soil_wide": ["soil_radius=2"],
     "soil_wide_deep": ["soil_radius=2", "soil_depth=1.5"],
 }
@@ -182,11 +185,26 @@ GROUPS["shaft_slip"] = {
     "shaft_finer_to0.1": ([*SHAFT_45, "--rotation", "0.1"], "shaft_finer"),
     "shaft_0.00875": ([*SHAFT_45, "--rotation", "0.03"], "shaft_0.00875"),
 }
+# The pitch-matched installation over turns, for the helix's passage through its own soil:
+# on a mesh twice as coarse as the small one at the helix's edges and the shaft (its
+# vertical force within 2 % of the small mesh's over the quarter turn both reach), two turns
+# at p = 0.1 and one at p = 0.2, each an advance of 0.2 (0.8 R). About 90 minutes.
+TURN = 2 * math.pi
+GROUPS["turns"] = {
+    "coarse_p0.1_2turns": (
+        ["--rotation", f"{2 * TURN:.4f}", *LONG, "--checkpoint-every", "400"],
+        "coarse",
+    ),
+    "coarse_p0.2_1turn": (
+        ["--rotation", f"{TURN:.4f}", *LONG, "--checkpoint-every", "400"],
+        "coarse_p0.2",
+    ),
+}
 NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges", "shaft_slip")
 """Groups of a few meshes each, recorded by their numbers only (no figure)."""
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
-ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8)
+ROTATIONS = (0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.6, 3.1416, 6.2832, 9.4248, 12.5664)
 
 
 def make_mesh(name: str, folder: Path) -> Path:
@@ -265,6 +283,9 @@ def digest(summary: dict, cmd: list[str]) -> dict:
     }
     row["series"]["helix_force"] = summary["vertical_force_parts"].get("helix_0")
     row["series"]["work_per_radian"] = summary.get("work_per_radian")
+    row["series"]["work_per_radian_estimate"] = summary.get("work_per_radian_estimate")
+    row["series"]["vertical_force_estimate"] = summary.get("vertical_force_estimate")
+    row["helix_face_tractions"] = summary.get("helix_face_tractions")  # runs since it was split
     row["first_rotation"] = summary.get("first_rotation", 0.0)
     row["first_advance_ratio"] = summary.get("first_advance_ratio", 0.0)
     return row
@@ -434,6 +455,56 @@ def figure(group: str, rows: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def turns_figure(rows: dict, path: Path) -> None:
+    """The installation over turns: torque, downward force and the work per radian."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    straight = json.loads(STRAIGHT.read_text())  # the small mesh, to a quarter of a turn
+    per_radian = 0.1 / (2 * math.pi)  # its advance per radian (p = 0.1, AR = 1)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
+    turns = [r / (2 * math.pi) for r in straight["rotation"]]
+    pairs = zip(straight["torque"], straight["vertical_force"], strict=True)
+    work = [t + f * per_radian for t, f in pairs]
+    small = "small mesh, p = 0.1"
+    axes[0, 0].plot(turns, straight["torque"], "k-", lw=2, label=small)
+    axes[0, 1].plot(turns, straight["vertical_force"], "k-", lw=2, label=small)
+    axes[1, 0].plot(turns, straight["vertical_force_parts"]["helix_0"], "k-", lw=2, label=small)
+    axes[1, 1].plot(turns, work, "k-", lw=2, label=small)
+    for name, row in rows.items():
+        s = row["series"]
+        turns = [r / (2 * math.pi) for r in s["rotation"]]
+        (line,) = axes[0, 0].plot(turns, s["torque"], label=name)
+        colour = line.get_color()
+        axes[0, 0].plot(turns, s["torque_estimate"], "--", color=colour, lw=1)
+        axes[0, 1].plot(turns, s["vertical_force"], color=colour, label=name)
+        axes[0, 1].plot(turns, s["vertical_force_estimate"], "--", color=colour, lw=1)
+        axes[1, 0].plot(turns, s["helix_force"], color=colour, label=name)
+        axes[1, 1].plot(turns, s["work_per_radian"], color=colour, label=name)
+        axes[1, 1].plot(turns, s["work_per_radian_estimate"], "--", color=colour, lw=1)
+    labels = (
+        "driving torque",
+        "downward force (total)",
+        "downward force on the helix",
+        "work per radian, T + F v/ω",
+    )
+    for ax, ylabel in zip(axes.ravel(), labels, strict=True):
+        ax.set_xlabel("turns")
+        ax.set_ylabel(ylabel)
+        ax.axhline(0.0, color="grey", lw=0.5)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(
+        "screw pile over turns, AR = 1: c_u = 1, E = 500, ν = 0.49, F̄, mixed integration; "
+        "dashed: the decomposition"
+    )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--group", choices=sorted(GROUPS), required=True)
@@ -463,6 +534,8 @@ def main() -> None:
     picture = ROOT / "bench" / "figures" / f"screw_pile_{args.group}.png"
     if args.group == "convergence":
         convergence_figure(summaries, picture)
+    elif args.group == "turns":
+        turns_figure(rows, picture)
     elif args.group not in NO_FIGURE:
         figure(args.group, rows, picture)
     print(f"wrote {out}")

@@ -34,9 +34,10 @@
 # force: negative when the pile pulls itself in), `torque_parts` and
 # `vertical_force_parts` (shaft, helix_<k>, tip), `torque_faces` and
 # `vertical_force_faces` (each helix's part on its bottom and top faces, its rim and its
-# leading and trailing end faces), `helix_face_tractions` (each helix's bottom and top
-# faces together: `shear_torque`, `shear_force`, `normal_torque`, `normal_force`, the
-# reactions split into their shear and their pressure on the plate), `torque_estimate` and
+# leading and trailing end faces), `helix_face_tractions` (each helix's part split into
+# `shear_torque` and `shear_force`, `pressure_torque` and `pressure_force` (normal to the
+# plate: no work when pitch-matched) and `bearing_torque` (normal to its end faces)),
+# `torque_estimate` and
 # `vertical_force_estimate` (with `estimate_parts`, `N_tip`, `N_edge`), `work_per_radian`
 # and `work_per_radian_estimate` (T + F v/ω, the work done on the soil per radian turned,
 # with v/ω the advance per radian of the step's stage),

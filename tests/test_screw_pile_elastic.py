@@ -101,13 +101,15 @@ def test_helix_face_groups_cover_the_plate_by_its_exact_areas():
 
 
 def test_face_traction_split_prices_shear_by_the_decomposition_and_pressure_by_no_work():
-    """Tractions on the small mesh's helix faces, with answers exact for the helicoid.
+    """Tractions on the small mesh's helix, with answers exact for the helicoid.
 
-    A shear ``τ`` along the pile's screw motion gives the decomposition's faces' terms
-    exactly, ``2 (2π/3) τ (R³ − r_s³)`` and ``2 τ p (R − r_s)``; a pressure ``P_b`` under
-    the plate and ``P_t`` over it gives ``(P_b − P_t) π (R² − r_s²)`` down and, as it does
-    no work in that motion, ``−p / 2π`` times that of torque. Each facet's traction is
-    lumped at its centroid; the normals are the facets' own, not the helicoid's formula.
+    A shear ``τ`` on both faces along the pile's screw motion gives the decomposition's
+    faces' terms exactly, ``2 (2π/3) τ (R³ − r_s³)`` and ``2 τ p (R − r_s)``; a pressure
+    ``P_b`` under the plate and ``P_t`` over it gives ``(P_b − P_t) π (R² − r_s²)`` down
+    and, as it does no work in that motion, ``−p / 2π`` times that of torque; a pressure
+    ``P_e`` on the leading end face gives the torque ``P_e t (R² − r_s²) / 2`` and no force.
+    Each facet's traction is lumped at its centroid; the normals are the facets' own, not
+    the formulas the split uses.
     """
     import dolfinx.mesh
 
@@ -119,35 +121,43 @@ def test_face_traction_split_prices_shear_by_the_decomposition_and_pressure_by_n
     x = msh.geometry.x[dolfinx.mesh.entities_to_geometry(msh, 2, facets)]
     centroid = x.mean(axis=1)
     groups = helix_face_groups(centroid, g)
-    rs, R, p = g.shaft_radius, g.helix_radius, g.pitch
+    rs, R, p, t = g.shaft_radius, g.helix_radius, g.pitch, g.plate_thickness
     c = p / (2 * math.pi)
-    # Each facet's area vector, turned to point up (out of the top face, into the bottom).
+    # Each facet's area vector, pointing up on the faces (out of the top, into the bottom)
+    # and clockwise (−e_θ, the way the pile turns) on the end faces.
     area = 0.5 * np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])
-    area *= np.sign(area[:, 2])[:, None]
-    a = np.linalg.norm(area, axis=1)
     r = np.hypot(centroid[:, 0], centroid[:, 1])
     e_theta = np.column_stack([-centroid[:, 1], centroid[:, 0], np.zeros(len(r))]) / r[:, None]
+    on_ends = groups >= HELIX_FACES.index("leading_end")
+    up = np.where(on_ends, -np.sum(area * e_theta, axis=1), area[:, 2])
+    area *= np.sign(up)[:, None]
+    a = np.linalg.norm(area, axis=1)
+    faces = (groups <= 1)[:, None]
     # The pile turns clockwise from above and goes down: its faces' points move along
     # −(r e_θ + c e_z); a rough face drags the soil that way.
     motion = -(r[:, None] * e_theta + c * np.array([0.0, 0.0, 1.0]))
     motion /= np.linalg.norm(motion, axis=1)[:, None]
-    tau, p_bottom, p_top = 0.7, 2.0, 0.5
-    shear = tau * a[:, None] * motion
-    pressure = np.where(groups[:, None] == 0, -p_bottom, p_top) * area
+    tau, p_bottom, p_top, p_end = 0.7, 2.0, 0.5, 9.0
+    shear = np.where(faces, tau * a[:, None] * motion, 0.0)
+    pressure = np.where(faces, np.where(groups[:, None] == 0, -p_bottom, p_top) * area, 0.0)
+    bearing = np.where((groups == HELIX_FACES.index("leading_end"))[:, None], p_end * area, 0.0)
     centre = np.zeros(3)
-    self_comm = MPI.COMM_SELF  # summed over ranks below
 
     def split(f):
-        out = face_traction_split(centroid, f, groups, centre, self_comm, p)
+        out = face_traction_split(centroid, f, groups, centre, MPI.COMM_SELF, p)
         return {k: comm.allreduce(np.array(v), op=MPI.SUM) for k, v in out.items()}
 
-    on_shear, on_pressure = split(shear), split(pressure)
+    on_shear, on_pressure, on_bearing = split(shear), split(pressure), split(bearing)
     faces_torque = 2 * (2 * math.pi / 3) * tau * (R**3 - rs**3)
     faces_force = 2 * tau * p * (R - rs)
     assert on_shear["shear"][0] == pytest.approx(faces_torque, rel=1e-2)
     assert on_shear["shear"][1] == pytest.approx(faces_force, rel=1e-2)
-    assert np.abs(on_shear["normal"]).max() < 1e-2 * faces_force
+    assert np.abs([on_shear["pressure"], on_shear["bearing"]]).max() < 1e-2 * faces_force
     thrust = (p_bottom - p_top) * math.pi * (R**2 - rs**2)
-    assert on_pressure["normal"][1] == pytest.approx(thrust, rel=1e-2)
-    assert on_pressure["normal"][0] == pytest.approx(-c * thrust, rel=1e-2)
-    assert np.abs(on_pressure["shear"]).max() < 1e-2 * c * thrust
+    assert on_pressure["pressure"][1] == pytest.approx(thrust, rel=1e-2)
+    assert on_pressure["pressure"][0] == pytest.approx(-c * thrust, rel=1e-2)
+    assert np.abs([on_pressure["shear"], on_pressure["bearing"]]).max() < 1e-2 * c * thrust
+    edge = p_end * t * (R**2 - rs**2) / 2
+    assert on_bearing["bearing"][0] == pytest.approx(edge, rel=1e-2)
+    assert np.abs([on_bearing["shear"], on_bearing["pressure"]]).max() < 1e-6 * edge
+    assert abs(on_bearing["bearing"][1]) < 1e-12

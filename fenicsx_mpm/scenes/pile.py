@@ -386,12 +386,13 @@ class PileParts:
         return out
 
     def face_tractions(self, prob) -> dict[str, dict[str, float]]:
-        """Each helix's faces' torque and force, split into shear and pressure, last step.
+        """Each helix's torque and force split into shear, pressure and bearing, last step.
 
         Returns:
-            By helix: ``shear_torque``, ``shear_force``, ``normal_torque`` and
-            ``normal_force`` of its bottom and top faces together
-            (:func:`~fenicsx_mpm.scenes.pile_elastic.face_traction_split`).
+            By helix: ``shear_torque``, ``shear_force``, ``pressure_torque``,
+            ``pressure_force`` and ``bearing_torque``
+            (:func:`~fenicsx_mpm.scenes.pile_elastic.face_traction_split`; the bearing's
+            force is zero).
         """
         r = prob.last_out_of_balance.reshape(-1, 3)
         x = prob.grid_nodes
@@ -401,9 +402,11 @@ class PileParts:
             nodes = self.nodes[name]
             split = face_traction_split(x[nodes], r[nodes], groups, centre, self.comm, self.pitch)
             out[name] = {
-                f"{kind}_{what}": split[kind][i]
-                for kind in ("shear", "normal")
-                for i, what in enumerate(("torque", "force"))
+                "shear_torque": split["shear"][0],
+                "shear_force": split["shear"][1],
+                "pressure_torque": split["pressure"][0],
+                "pressure_force": split["pressure"][1],
+                "bearing_torque": split["bearing"][0],
             }
         return out
 

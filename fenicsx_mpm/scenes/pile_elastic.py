@@ -9,8 +9,8 @@ meshes it gives the elastic answer converged with the mesh.
 
 :func:`helix_face_groups` sorts a helix's nodes into its bottom and top faces, its rim and
 its leading and trailing end faces, so that a reaction can be split where it acts;
-:func:`face_traction_split` splits the faces' reactions into their shear and their normal
-part (the pressure, which does no work when the plate moves along itself).
+:func:`face_traction_split` splits a helix's reactions into the shear, the pressure on the
+plate (which does no work when the plate moves along itself) and the end faces' bearing.
 """
 
 import math
@@ -124,39 +124,47 @@ def face_traction_split(
     comm: MPI.Comm,
     pitch: float,
 ) -> dict[str, tuple[float, float]]:
-    """Driving torque and downward force of a helix's bottom and top faces, split (collective).
+    """Driving torque and downward force of a helix, split by what carries them (collective).
 
-    Each face node's reaction is split into its part normal to the plate (the pressure) and
-    its part in the plate (the shear). In a screw motion along the plate itself (the advance
-    ratio 1) a node moves in the plate, so the normal part does no work: its torque and
-    force satisfy ``T + F p / 2π = 0`` and the rigid–plastic decomposition, which prices the
-    faces' shear only, leaves it undetermined. The shear part is what the decomposition's
-    faces' terms estimate.
+    Each node's reaction is split into its part normal to the surface it is on and its part
+    in that surface. On the faces and the rim (and the edges between them) the surface is
+    the plate's helicoid (the rim's own normal, radial, carries neither torque nor force):
+    the normal part is the **pressure** on the plate. In a screw motion along the plate
+    itself (the advance ratio 1) every node moves within the helicoid, so the pressure does
+    no work, ``T + F p / 2π = 0``, and the rigid–plastic decomposition, which prices slip,
+    leaves it free. On the end faces (half-planes through the axis) the normal part is the
+    **bearing** of the leading and trailing edges: torque only. What is left is the
+    **shear**, which the decomposition's faces', rim's and edges' terms estimate, and which
+    yield bounds: at most ``c_u`` on any plane, so at most ``c_u p (R − r_s)`` down on each
+    face.
 
     Args:
         x: Current positions of the helix's nodes (owned ones only), ``shape=(m, 3)``.
         f: The force the pile puts on the soil at them, ``shape=(m, 3)``.
-        groups: :func:`helix_face_groups` of the nodes (``0``, ``1``: bottom and top).
+        groups: :func:`helix_face_groups` of the nodes.
         centre: A point of the pile's axis (the z axis) now.
         comm: The communicator.
         pitch: The plate's pitch.
 
     Returns:
-        ``shear`` and ``normal``: ``(torque, force)`` of the two faces together.
+        ``shear``, ``pressure`` and ``bearing``: ``(torque, force)`` of the helix.
     """
-    on_faces = groups <= 1
-    xf, ff = x[on_faces], f[on_faces]
-    n = helicoid_normals(xf, pitch)
-    normal = np.sum(ff * n, axis=1)[:, None] * n
-    local = np.zeros((2, 2))
-    for i, part in enumerate((ff - normal, normal)):
-        m = np.cross(xf - centre, part).sum(axis=0)
+    on_ends = groups >= HELIX_FACES.index("leading_end")
+    r = np.hypot(x[:, 0], x[:, 1])
+    e_theta = np.column_stack([-x[:, 1] / r, x[:, 0] / r, np.zeros(len(x))])
+    n = np.where(on_ends[:, None], e_theta, helicoid_normals(x, pitch))
+    normal = np.sum(f * n, axis=1)[:, None] * n
+    pieces = {
+        "shear": f - normal,
+        "pressure": np.where(on_ends[:, None], 0.0, normal),
+        "bearing": np.where(on_ends[:, None], normal, 0.0),
+    }
+    local = np.zeros((len(pieces), 2))
+    for i, part in enumerate(pieces.values()):
+        m = np.cross(x - centre, part).sum(axis=0)
         local[i] = -m[2], -part[:, 2].sum()
     total = comm.allreduce(local, op=MPI.SUM)
-    return {
-        "shear": (float(total[0, 0]), float(total[0, 1])),
-        "normal": (float(total[1, 0]), float(total[1, 1])),
-    }
+    return {name: (float(total[i, 0]), float(total[i, 1])) for i, name in enumerate(pieces)}
 
 
 def elastic_reactions(
