@@ -9,7 +9,8 @@
     python bench/screw_pile_study.py --group helix_edges   # the helix's torque, 2 meshes
     python bench/screw_pile_study.py --group pile_edges    # the pile's torque, 3 meshes
     python bench/screw_pile_study.py --group shaft_slip    # the plain shaft, longer, finer
-    python bench/screw_pile_study.py --group turns         # over turns, coarse (90 min)
+    python bench/screw_pile_study.py --group turns         # a turn, coarse mesh (55 min)
+    python bench/screw_pile_study.py --group tractions     # shear and pressure (45 min)
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -64,7 +65,6 @@ MESHES = {
     "pile_edges_0.003": ["size_helix=0.003", "size_faces=0.00625", "size_shaft=0.00875"],
     "shaft_0.00875": ["num_helices=0", "size_shaft=0.00875"],
     "coarse": ["size_helix=0.05", "size_shaft=0.14"],
-    "coarse_p0.2": ["pitch=0.2", "size_helix=0.05", "size_shaft=0.14"],
     "soil_wide": ["soil_radius=2"],
     "soil_wide_deep": ["soil_radius=2", "soil_depth=1.5"],
 }
@@ -185,22 +185,44 @@ GROUPS["shaft_slip"] = {
     "shaft_finer_to0.1": ([*SHAFT_45, "--rotation", "0.1"], "shaft_finer"),
     "shaft_0.00875": ([*SHAFT_45, "--rotation", "0.03"], "shaft_0.00875"),
 }
-# The pitch-matched installation over turns, for the helix's passage through its own soil:
-# on a mesh twice as coarse as the small one at the helix's edges and the shaft (its
-# vertical force within 2 % of the small mesh's over the quarter turn both reach), two turns
-# at p = 0.1 and one at p = 0.2, each an advance of 0.2 (0.8 R). About 90 minutes.
+# The pitch-matched installation over a turn, for the helix's passage through its own soil,
+# on a mesh twice as coarse as the small one at the helix's edges and the shaft: asked for
+# two turns, the run stops at 0.97 of a turn (Newton fails after 5 cuts); the second run
+# goes on from its last checkpoint (step 2000, 5.88 rad) with a 10 % strain bound to 7 rad.
+# About 55 minutes. "{runs}" in an argument is the runs' folder.
 TURN = 2 * math.pi
 GROUPS["turns"] = {
     "coarse_p0.1_2turns": (
         ["--rotation", f"{2 * TURN:.4f}", *LONG, "--checkpoint-every", "400"],
         "coarse",
     ),
-    "coarse_p0.2_1turn": (
-        ["--rotation", f"{TURN:.4f}", *LONG, "--checkpoint-every", "400"],
-        "coarse_p0.2",
+    "coarse_p0.1_on": (
+        [
+            "--restart",
+            "{runs}/coarse_p0.1_2turns",
+            "--rotation",
+            "7.0",
+            "--max-strain",
+            "0.1",
+            "--checkpoint-every",
+            "200",
+        ],
+        "coarse",
     ),
 }
-NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges", "shaft_slip")
+# What carries the steady pitch-matched force: the helix's reactions split into shear,
+# pressure on the plate and the end faces' bearing (`helix_face_tractions`), from the start
+# that overshoots (the history group's) on the small and the fine mesh, and on the coarse
+# mesh a few steps on from the turns group's checkpoint at 5.88 rad. About 45 minutes.
+GROUPS["tractions"] = {
+    "small_AR2_first_0.2": (_staged("0.2", "2", "0.6"), None),
+    "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
+    "coarse_5.88": (
+        ["--restart", "{runs}/coarse_p0.1_2turns", "--rotation", "5.8882", *LONG],
+        "coarse",
+    ),
+}
+NO_FIGURE = ("disc_edges", "helix_edges", "pile_edges", "shaft_slip", "tractions")
 """Groups of a few meshes each, recorded by their numbers only (no figure)."""
 STRAIGHT = ROOT / "bench" / "results" / "screw_pile_to1.63rad_np2.json"
 """The straight installation to 1.63 rad the history group is compared with."""
@@ -225,6 +247,7 @@ def run(name: str, args: list[str], mesh: str | None, folder: Path, ranks: int, 
     """The summary of one run (run now, its mesh made first, unless it is there)."""
     out = folder / name
     path = folder / "meshes" / f"{mesh}.xdmf" if mesh else None
+    args = [a.replace("{runs}", str(folder)) for a in args]
     cmd = [str(MPIEXEC), "-n", str(ranks), str(PYTHON), str(DEMO), *args, "--no-xdmf"]
     if path is not None:
         cmd += ["--mesh", str(path)]
@@ -285,7 +308,19 @@ def digest(summary: dict, cmd: list[str]) -> dict:
     row["series"]["work_per_radian"] = summary.get("work_per_radian")
     row["series"]["work_per_radian_estimate"] = summary.get("work_per_radian_estimate")
     row["series"]["vertical_force_estimate"] = summary.get("vertical_force_estimate")
-    row["helix_face_tractions"] = summary.get("helix_face_tractions")  # runs since it was split
+    # The helix split into shear, pressure and bearing (runs since it was split; a restart
+    # records it from its first step on): the series, and its mean over the last quarter
+    # (over every step of a restart of a few steps).
+    tractions = summary.get("helix_face_tractions")
+    row["helix_face_tractions"] = tractions
+    if tractions:
+        row["tractions_steady"] = {}
+        for helix, series in tractions.items():
+            n = len(next(iter(series.values())))
+            last = n if n <= 8 else n // 4
+            row["tractions_steady"][helix] = {k: sum(v[-last:]) / last for k, v in series.items()}
+            row["tractions_steady"][helix]["steps"] = last
+            row["tractions_steady"][helix]["from_rotation"] = rot[-last]
     row["first_rotation"] = summary.get("first_rotation", 0.0)
     row["first_advance_ratio"] = summary.get("first_advance_ratio", 0.0)
     return row
