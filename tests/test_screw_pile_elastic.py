@@ -76,15 +76,20 @@ def test_first_elastic_step_matches_plain_fe(advance_ratio):
         assert helix < 0.0
 
 
-def test_helix_face_groups_cover_the_plate_by_its_exact_areas():
+def _small_helix_facets(comm):
+    """The small mesh's pile and the vertices of its helix's owned facets."""
     import dolfinx.mesh
 
-    comm = MPI.COMM_WORLD
     g = PILE_MESHES["small"]
     msh, _, facet_tags = load_pile_mesh(comm, "small")
     facets = facet_tags.find(g.tags()["helix_0"])
     facets = facets[facets < msh.topology.index_map(2).size_local]
-    x = msh.geometry.x[dolfinx.mesh.entities_to_geometry(msh, 2, facets)]
+    return g, msh.geometry.x[dolfinx.mesh.entities_to_geometry(msh, 2, facets)]
+
+
+def test_helix_face_groups_cover_the_plate_by_its_exact_areas():
+    comm = MPI.COMM_WORLD
+    g, x = _small_helix_facets(comm)
     area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
     groups = helix_face_groups(x.mean(axis=1), g)
     found = comm.allreduce(np.bincount(groups, weights=area, minlength=5), op=MPI.SUM)
@@ -111,14 +116,8 @@ def test_face_traction_split_prices_shear_by_the_decomposition_and_pressure_by_n
     Each facet's traction is lumped at its centroid; the normals are the facets' own, not
     the formulas the split uses.
     """
-    import dolfinx.mesh
-
     comm = MPI.COMM_WORLD
-    g = PILE_MESHES["small"]
-    msh, _, facet_tags = load_pile_mesh(comm, "small")
-    facets = facet_tags.find(g.tags()["helix_0"])
-    facets = facets[facets < msh.topology.index_map(2).size_local]
-    x = msh.geometry.x[dolfinx.mesh.entities_to_geometry(msh, 2, facets)]
+    g, x = _small_helix_facets(comm)
     centroid = x.mean(axis=1)
     groups = helix_face_groups(centroid, g)
     rs, R, p, t = g.shaft_radius, g.helix_radius, g.pitch, g.plate_thickness

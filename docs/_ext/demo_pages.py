@@ -73,6 +73,19 @@ FIGURES: dict[str, list[tuple[str, str, str]]] = {
             "raised above the tip, and at ν = 0.3: the thrust is none of these",
             "`python bench/screw_pile_study.py --group steady` (2 ranks per run)",
         ),
+        (
+            "screw_pile_turns.png",
+            "Torque, downward force and the work per radian over a turn on a coarse mesh "
+            "(3 375 parents), with the small mesh's quarter turn: the force holds at 2.8–2.9 "
+            "times the decomposition through the turn",
+            "`python bench/screw_pile_study.py --group turns` (2 ranks per run)",
+        ),
+        (
+            "screw_pile_turn_section.png",
+            "Particles near the plane y = 0 after 1.11 turns on the coarse mesh, coloured by "
+            "plastic strain",
+            "`python bench/screw_pile_study.py --group turns` (the second run's section.png)",
+        ),
     ],
     "demo_uniaxial_stretch": [
         (

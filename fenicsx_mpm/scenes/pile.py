@@ -376,14 +376,24 @@ class PileParts:
             By helix, by face (:data:`~fenicsx_mpm.scenes.pile_elastic.HELIX_FACES`):
             ``(torque, force)``.
         """
+        return {
+            name: face_resultants(x, f, groups, centre, self.comm)
+            for name, x, f, groups, centre in self._helix_reactions(prob)
+        }
+
+    def _helix_reactions(self, prob):
+        """Each helix's nodes after the last step, with what the splits need.
+
+        Yields:
+            The helix's name, its nodes' positions and reactions, their face groups and a
+            point of the axis.
+        """
         r = prob.last_out_of_balance.reshape(-1, 3)
         x = prob.grid_nodes
         centre = next(bc for bc in prob.bcs if bc.name == "pile").reference_point()
-        out = {}
         for name, groups in self.faces.items():
             nodes = self.nodes[name]
-            out[name] = face_resultants(x[nodes], r[nodes], groups, centre, self.comm)
-        return out
+            yield name, x[nodes], r[nodes], groups, centre
 
     def face_tractions(self, prob) -> dict[str, dict[str, float]]:
         """Each helix's torque and force split into shear, pressure and bearing, last step.
@@ -394,13 +404,9 @@ class PileParts:
             (:func:`~fenicsx_mpm.scenes.pile_elastic.face_traction_split`; the bearing's
             force is zero).
         """
-        r = prob.last_out_of_balance.reshape(-1, 3)
-        x = prob.grid_nodes
-        centre = next(bc for bc in prob.bcs if bc.name == "pile").reference_point()
         out = {}
-        for name, groups in self.faces.items():
-            nodes = self.nodes[name]
-            split = face_traction_split(x[nodes], r[nodes], groups, centre, self.comm, self.pitch)
+        for name, x, f, groups, centre in self._helix_reactions(prob):
+            split = face_traction_split(x, f, groups, centre, self.comm, self.pitch)
             out[name] = {
                 "shear_torque": split["shear"][0],
                 "shear_force": split["shear"][1],
