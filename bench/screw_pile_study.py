@@ -9,8 +9,8 @@
     python bench/screw_pile_study.py --group helix_edges   # the helix's torque, 2 meshes
     python bench/screw_pile_study.py --group pile_edges    # the pile's torque, 3 meshes
     python bench/screw_pile_study.py --group shaft_slip    # the plain shaft, longer, finer
-    python bench/screw_pile_study.py --group turns         # a turn, coarse mesh (55 min)
-    python bench/screw_pile_study.py --group tractions     # shear and pressure (45 min)
+    python bench/screw_pile_study.py --group turns         # a turn, coarse mesh (62 min)
+    python bench/screw_pile_study.py --group tractions     # shear and pressure (40 min)
     python bench/screw_pile_study.py --group study --ranks 2 --runs out/screw_pile_study
 
 Each run is ``demos/demo_screw_pile.py`` under ``mpiexec -n RANKS`` (2 by default) into
@@ -189,7 +189,7 @@ GROUPS["shaft_slip"] = {
 # on a mesh twice as coarse as the small one at the helix's edges and the shaft: asked for
 # two turns, the run stops at 0.97 of a turn (Newton fails after 5 cuts); the second run
 # goes on from its last checkpoint (step 2000, 5.88 rad) with a 10 % strain bound to 7 rad.
-# About 55 minutes. "{runs}" in an argument is the runs' folder.
+# About 62 minutes. "{runs}" in an argument is the runs' folder.
 TURN = 2 * math.pi
 GROUPS["turns"] = {
     "coarse_p0.1_2turns": (
@@ -213,7 +213,7 @@ GROUPS["turns"] = {
 # What carries the steady pitch-matched force: the helix's reactions split into shear,
 # pressure on the plate and the end faces' bearing (`helix_face_tractions`), from the start
 # that overshoots (the history group's) on the small and the fine mesh, and on the coarse
-# mesh a few steps on from the turns group's checkpoint at 5.88 rad. About 45 minutes.
+# mesh a few steps on from the turns group's checkpoint at 5.88 rad. About 40 minutes.
 GROUPS["tractions"] = {
     "small_AR2_first_0.2": (_staged("0.2", "2", "0.6"), None),
     "fine_AR2_first_0.2": (_staged("0.2", "2", "0.6"), "helix_fine"),
