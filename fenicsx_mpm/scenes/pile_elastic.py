@@ -109,11 +109,16 @@ def helicoid_normals(x: np.ndarray, pitch: float) -> np.ndarray:
         x: Points off the axis, ``shape=(m, 3)``.
         pitch: The rise per turn (``0``: flat, the normal is ``e_z``).
     """
-    r = np.hypot(x[:, 0], x[:, 1])
-    e_theta = np.column_stack([-x[:, 1] / r, x[:, 0] / r, np.zeros(len(x))])
+    r, e_theta = _radius_and_e_theta(x)
     n = -(pitch / (2 * math.pi * r))[:, None] * e_theta
     n[:, 2] += 1.0
     return n / np.linalg.norm(n, axis=1)[:, None]
+
+
+def _radius_and_e_theta(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from the ``z`` axis and the unit vector ``e_θ`` at points off it."""
+    r = np.hypot(x[:, 0], x[:, 1])
+    return r, np.column_stack([-x[:, 1] / r, x[:, 0] / r, np.zeros(len(x))])
 
 
 def face_traction_split(
@@ -128,8 +133,10 @@ def face_traction_split(
 
     Each node's reaction is split into its part normal to the surface it is on and its part
     in that surface. On the faces and the rim (and the edges between them) the surface is
-    the plate's helicoid (the rim's own normal, radial, carries neither torque nor force):
-    the normal part is the **pressure** on the plate. In a screw motion along the plate
+    the plate's helicoid: the normal part is the **pressure** on the plate. (A rim node's
+    own normal is radial and carries neither torque nor force, but a vertical shear on the
+    rim, at most ``c_u 2π R t`` for a band as thin as the rim, is counted here too, since
+    the face and the rim share the edge nodes.) In a screw motion along the plate
     itself (the advance ratio 1) every node moves within the helicoid, so the pressure does
     no work, ``T + F p / 2π = 0``, and the rigid–plastic decomposition, which prices slip,
     leaves it free. On the end faces (half-planes through the axis) the normal part is the
@@ -150,9 +157,7 @@ def face_traction_split(
         ``shear``, ``pressure`` and ``bearing``: ``(torque, force)`` of the helix.
     """
     on_ends = groups >= HELIX_FACES.index("leading_end")
-    r = np.hypot(x[:, 0], x[:, 1])
-    e_theta = np.column_stack([-x[:, 1] / r, x[:, 0] / r, np.zeros(len(x))])
-    n = np.where(on_ends[:, None], e_theta, helicoid_normals(x, pitch))
+    n = np.where(on_ends[:, None], _radius_and_e_theta(x)[1], helicoid_normals(x, pitch))
     normal = np.sum(f * n, axis=1)[:, None] * n
     pieces = {
         "shear": f - normal,
